@@ -1,0 +1,43 @@
+# Everything from nothing: `make demo` runs the main job, `make test` runs the tests.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+FARM := $(VENV)/bin/farm
+STAMP := $(VENV)/.installed
+DEMO_OUT ?= out/demo
+
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+
+.PHONY: setup system venv test test-slow demo bench clean
+
+setup: system venv
+
+system: .deps/system.stamp
+.deps/system.stamp: scripts/install-system.sh
+	bash scripts/install-system.sh
+
+venv: $(STAMP)
+$(STAMP): requirements.lock pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install -q --upgrade "pip>=24"
+	$(VENV)/bin/pip install -q -r requirements.lock
+	$(VENV)/bin/pip install -q --no-deps --no-build-isolation -e .
+	$(VENV)/bin/pip check
+	touch $@
+
+test: setup
+	$(PY) -m pytest -q
+
+test-slow: setup
+	$(PY) -m pytest -q -m slow
+
+demo: setup
+	bash scripts/demo.sh $(DEMO_OUT)
+
+bench: setup
+	for b in benchmarks/*.py; do $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) .deps out

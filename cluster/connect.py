@@ -1,0 +1,89 @@
+"""Connect to Ray: an embedded local instance by default, an existing cluster with an address.
+
+Every command that uses Ray calls `connect(address)`; `--address` on the command line and the
+`RAY_ADDRESS` environment variable both reach it.
+"""
+from __future__ import annotations
+
+import logging
+import os
+from typing import Any
+
+# Environment every Ray worker gets: headless rendering, one BLAS/torch thread per worker process
+# (parallelism comes from the number of workers, not threads inside each one).
+RUNTIME_ENV_VARS: dict[str, str] = {
+    "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+    "PYOPENGL_PLATFORM": os.environ.get("PYOPENGL_PLATFORM", os.environ.get("MUJOCO_GL", "egl")),
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "PYTHONWARNINGS": "ignore::DeprecationWarning",
+}
+
+# Simulator actors: restart a dead one (its in-flight episode is re-run by the driver with the same
+# seed, so Ray must not retry tasks on its own and duplicate work).
+ACTOR_DEFAULTS: dict[str, Any] = {
+    "num_cpus": 1,
+    "max_restarts": -1,
+    "max_task_retries": 0,
+}
+
+_started_here = False
+
+
+def _project_env_vars() -> dict[str, str]:
+    env = dict(RUNTIME_ENV_VARS)
+    for key in ("VK_ICD_FILENAMES", "LP_NUM_THREADS", "FARM_ENV_MODULES"):
+        if key in os.environ:
+            env[key] = os.environ[key]
+    return env
+
+
+def connect(address: str | None = None, num_cpus: int | None = None, **init_kwargs: Any):
+    """Start a local Ray (no address) or join the cluster at `address` (or `$RAY_ADDRESS`).
+
+    Idempotent: returns the existing connection when Ray is already initialised in this process.
+    """
+    import ray
+
+    if ray.is_initialized():
+        return ray.get_runtime_context()
+    global _started_here
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    kwargs: dict[str, Any] = {
+        "runtime_env": {"env_vars": _project_env_vars()},
+        "logging_level": logging.WARNING,
+        "log_to_driver": True,
+        "include_dashboard": False,
+    }
+    if address:
+        kwargs["address"] = address
+        if num_cpus is not None:
+            raise ValueError("num_cpus applies to a local Ray only; a cluster's resources are its own")
+    else:
+        kwargs["num_cpus"] = num_cpus if num_cpus is not None else os.cpu_count()
+        _started_here = True
+    kwargs.update(init_kwargs)
+    try:
+        ray.init(**kwargs)
+    except ConnectionError as exc:
+        raise ConnectionError(
+            f"cannot reach a Ray cluster at {address!r}: {exc}. Start one with `ray start --head` "
+            "or omit --address to use a local Ray"
+        ) from None
+    return ray.get_runtime_context()
+
+
+def shutdown() -> None:
+    """Shut down Ray if this process started it."""
+    import ray
+
+    global _started_here
+    if ray.is_initialized():
+        ray.shutdown()
+    _started_here = False
+
+
+def actor_options(**overrides: Any) -> dict[str, Any]:
+    """Options for a simulator actor: ACTOR_DEFAULTS with `overrides` (e.g. num_gpus=0.25)."""
+    return {**ACTOR_DEFAULTS, **overrides}

@@ -1,0 +1,472 @@
+"""The on-disk dataset: one directory per env id, robomimic-style HDF5 shards, a manifest.
+
+    <out>/<sim>__<robot>__<task>/
+      manifest.json     env, config, generator, git SHA, seeds, shards {file, episodes, sha256}, counts
+      stats.json        per-dim min/max/mean/std/q01/q99 of state and action (normalisation source)
+      shard-00000.hdf5  data.attrs{total, env_args}; data/demo_<k>{obs/state, obs/<cam>_image,
+                        actions, rewards, dones, states}, attrs{num_samples, seed, success}
+
+Shards are written under a temporary name and renamed when complete; the manifest is replaced
+atomically after each shard, so an interrupted run never leaves a partial file that looks complete.
+Episode k of a run is attempt `base_seed + attempt_index`; results are committed in attempt order,
+so a resumed run produces the same arrays as an uninterrupted one.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import os
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+import h5py
+import numpy as np
+
+FORMAT = "hpt-farm-dataset"
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+STATS = "stats.json"
+SHARD_PATTERN = "shard-{:05d}.hdf5"
+IMAGE_SUFFIX = "_image"
+
+
+class DatasetError(ValueError):
+    """A dataset directory is missing, corrupt or does not match what the command expects."""
+
+
+@dataclass
+class Episode:
+    """One demonstration. Row t of every array is the step taken from observation t."""
+
+    seed: int
+    success: bool
+    states: np.ndarray  # (T, S) float32 proprioception, obs["state"]
+    actions: np.ndarray  # (T, A) float32 label (the clean expert action)
+    rewards: np.ndarray  # (T,) float32
+    dones: np.ndarray  # (T,) uint8, 1 on the last step
+    sim_states: np.ndarray  # (T, D) float64 simulator state, for replay/re-rendering
+    images: dict[str, np.ndarray] = field(default_factory=dict)  # camera -> (T, H, W, 3) uint8
+    executed_actions: np.ndarray | None = None  # (T, A) when noise was added to what was executed
+    info: dict[str, Any] = field(default_factory=dict)  # small JSON-serialisable extras
+
+    def __post_init__(self) -> None:
+        t = len(self.actions)
+        if t == 0:
+            raise DatasetError(f"episode seed={self.seed} has no steps")
+        arrays = {"states": self.states, "rewards": self.rewards, "dones": self.dones, "sim_states": self.sim_states}
+        arrays.update({f"images[{k}]": v for k, v in self.images.items()})
+        if self.executed_actions is not None:
+            arrays["executed_actions"] = self.executed_actions
+        for name, arr in arrays.items():
+            if len(arr) != t:
+                raise DatasetError(f"episode seed={self.seed}: {name} has {len(arr)} rows, actions has {t}")
+        for name in ("states", "actions", "rewards"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise DatasetError(f"episode seed={self.seed}: {name} has non-finite values")
+
+    @property
+    def num_samples(self) -> int:
+        return len(self.actions)
+
+
+def git_sha() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True, text=True, timeout=5
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def read_manifest(directory: str | os.PathLike) -> dict[str, Any]:
+    path = Path(directory) / MANIFEST
+    if not path.exists():
+        raise DatasetError(f"{directory}: no {MANIFEST}; is this a dataset directory made by `farm generate`?")
+    try:
+        manifest = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{path}: not valid JSON ({exc}); re-run `farm generate` to rebuild it") from None
+    if manifest.get("format") != FORMAT:
+        raise DatasetError(f"{path}: format {manifest.get('format')!r} is not {FORMAT!r}")
+    return manifest
+
+
+def write_shard(path: Path, episodes: list[tuple[int, Episode]], env_args: dict[str, Any]) -> str:
+    """Write (demo index, episode) pairs to `path` via a temporary file; returns the sha256."""
+    tmp = path.with_name(path.name + ".tmp")
+    with h5py.File(tmp, "w") as f:
+        data = f.create_group("data")
+        data.attrs["total"] = int(sum(ep.num_samples for _, ep in episodes))
+        data.attrs["env_args"] = json.dumps(env_args)
+        for k, ep in episodes:
+            g = data.create_group(f"demo_{k}")
+            g.attrs["num_samples"] = ep.num_samples
+            g.attrs["seed"] = int(ep.seed)
+            g.attrs["success"] = bool(ep.success)
+            g.attrs["info"] = json.dumps(ep.info)
+            obs = g.create_group("obs")
+            obs.create_dataset("state", data=np.asarray(ep.states, np.float32))
+            for cam, frames in ep.images.items():
+                frames = np.asarray(frames, np.uint8)
+                obs.create_dataset(
+                    cam + IMAGE_SUFFIX, data=frames, chunks=(1,) + frames.shape[1:], compression="lzf"
+                )
+            g.create_dataset("actions", data=np.asarray(ep.actions, np.float32))
+            if ep.executed_actions is not None:
+                g.create_dataset("executed_actions", data=np.asarray(ep.executed_actions, np.float32))
+            g.create_dataset("rewards", data=np.asarray(ep.rewards, np.float32))
+            g.create_dataset("dones", data=np.asarray(ep.dones, np.uint8))
+            g.create_dataset("states", data=np.asarray(ep.sim_states, np.float64))
+    with open(tmp, "rb+") as f:
+        os.fsync(f.fileno())
+    digest = sha256_file(tmp)
+    os.replace(tmp, path)
+    return digest
+
+
+def read_episode(group: h5py.Group, images: bool = True) -> Episode:
+    obs = group["obs"]
+    cams = {k[: -len(IMAGE_SUFFIX)]: obs[k][()] for k in obs if k.endswith(IMAGE_SUFFIX)} if images else {}
+    return Episode(
+        seed=int(group.attrs["seed"]),
+        success=bool(group.attrs["success"]),
+        states=obs["state"][()],
+        actions=group["actions"][()],
+        rewards=group["rewards"][()],
+        dones=group["dones"][()],
+        sim_states=group["states"][()],
+        images=cams,
+        executed_actions=group["executed_actions"][()] if "executed_actions" in group else None,
+        info=json.loads(group.attrs.get("info", "{}")),
+    )
+
+
+def demo_keys(data: h5py.Group) -> list[str]:
+    """`demo_<k>` keys in numeric order."""
+    return sorted((k for k in data if k.startswith("demo_")), key=lambda k: int(k.split("_", 1)[1]))
+
+
+class FarmDataset:
+    """Read-only view of one dataset directory (no simulator needed)."""
+
+    def __init__(self, directory: str | os.PathLike):
+        self.directory = Path(directory)
+        self.manifest = read_manifest(self.directory)
+        self._index: list[tuple[str, str]] = []  # (shard file, demo key)
+        for shard in self.manifest["shards"]:
+            path = self.directory / shard["file"]
+            if not path.exists():
+                raise DatasetError(f"{path}: listed in the manifest but missing; run `farm verify {self.directory}`")
+            with h5py.File(path, "r") as f:
+                self._index.extend((shard["file"], k) for k in demo_keys(f["data"]))
+
+    @property
+    def env_id(self) -> str:
+        return self.manifest["env_id"]
+
+    @property
+    def embodiment(self) -> dict[str, Any]:
+        return self.manifest["embodiment"]
+
+    @property
+    def complete(self) -> bool:
+        return self.manifest.get("status") == "complete"
+
+    @property
+    def cameras(self) -> list[str]:
+        return list(self.manifest.get("cameras", []))
+
+    def stats(self) -> dict[str, Any]:
+        path = self.directory / STATS
+        if not path.exists():
+            raise DatasetError(f"{path}: missing; it is written when generation finishes (re-run `farm generate`)")
+        return json.loads(path.read_text())
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+    def episode(self, i: int, images: bool = True) -> Episode:
+        file, key = self._index[i]
+        with h5py.File(self.directory / file, "r") as f:
+            return read_episode(f["data"][key], images=images)
+
+    def episodes(self, images: bool = True) -> Iterator[Episode]:
+        current, handle = None, None
+        try:
+            for file, key in self._index:
+                if file != current:
+                    if handle is not None:
+                        handle.close()
+                    handle, current = h5py.File(self.directory / file, "r"), file
+                yield read_episode(handle["data"][key], images=images)
+        finally:
+            if handle is not None:
+                handle.close()
+
+
+def compute_stats(episodes: list[Episode] | Iterator[Episode]) -> dict[str, Any]:
+    """Per-dimension statistics of state and action over every step of every episode."""
+    states, actions, lengths = [], [], []
+    for ep in episodes:
+        states.append(np.asarray(ep.states, np.float64))
+        actions.append(np.asarray(ep.actions, np.float64))
+        lengths.append(ep.num_samples)
+    if not states:
+        raise DatasetError("no episodes to compute statistics from")
+
+    def describe(x: np.ndarray) -> dict[str, list[float]]:
+        return {
+            "min": x.min(0).tolist(),
+            "max": x.max(0).tolist(),
+            "mean": x.mean(0).tolist(),
+            "std": x.std(0).tolist(),
+            "q01": np.quantile(x, 0.01, axis=0).tolist(),
+            "q99": np.quantile(x, 0.99, axis=0).tolist(),
+        }
+
+    return {
+        "state": describe(np.concatenate(states)),
+        "action": describe(np.concatenate(actions)),
+        "episodes": len(lengths),
+        "samples": int(sum(lengths)),
+        "episode_length": {"mean": float(np.mean(lengths)), "min": int(min(lengths)), "max": int(max(lengths))},
+    }
+
+
+class DatasetWriter:
+    """Commits episode results of one env, in attempt order, to shards under `directory`.
+
+    `add(attempt_index, episode_or_None)` may be called in any order (results arrive from parallel
+    workers); results are committed once every earlier attempt is in, so the dataset depends only
+    on the seeds, not on timing. A shard is flushed every `episodes_per_shard` kept episodes.
+    Re-opening a directory resumes after its last complete shard; shards whose sha256 does not match
+    the manifest are removed (and their attempts re-run), never silently kept.
+    """
+
+    def __init__(
+        self,
+        directory: str | os.PathLike,
+        *,
+        env_id: str,
+        env_config: dict[str, Any],
+        embodiment: dict[str, Any],
+        instruction: str,
+        cameras: list[str],
+        generator: dict[str, Any],
+        base_seed: int,
+        target_episodes: int,
+        max_attempts: int,
+        keep_failed: bool = False,
+        episodes_per_shard: int = 50,
+    ):
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.episodes_per_shard = episodes_per_shard
+        self.keep_failed = keep_failed
+        self._pending: dict[int, Episode | None] = {}
+        self._buffer: list[tuple[int, Episode]] = []  # (attempt index, episode) not yet in a shard
+        self._buffer_failed = 0
+        self.repaired: list[str] = []  # shard files dropped on open (corrupt or missing)
+        settings = {
+            "env_id": env_id,
+            "env_config": env_config,
+            "generator": generator,
+            "base_seed": base_seed,
+            "keep_failed": keep_failed,
+            "cameras": list(cameras),
+        }
+        self.manifest = self._open(settings, embodiment, instruction, target_episodes, max_attempts)
+        self._next_commit = self.manifest["next_attempt"]
+        self.env_args = {"env_name": env_id, "type": FORMAT, "env_kwargs": env_config}
+
+    # ---- opening / resuming ----------------------------------------------------------------------
+    def _open(self, settings, embodiment, instruction, target, max_attempts) -> dict[str, Any]:
+        for tmp in self.directory.glob("*.tmp"):
+            tmp.unlink()
+        path = self.directory / MANIFEST
+        if path.exists():
+            manifest = read_manifest(self.directory)
+            for key, value in settings.items():
+                if manifest.get(key) != value:
+                    raise DatasetError(
+                        f"{self.directory}: exists with {key}={manifest.get(key)!r}, this run asks for "
+                        f"{value!r}; use another --out or delete the directory"
+                    )
+            self._drop_bad_shards(manifest)
+        else:
+            manifest = {
+                "format": FORMAT,
+                "format_version": FORMAT_VERSION,
+                **settings,
+                "embodiment": embodiment,
+                "instruction": instruction,
+                "git_sha": git_sha(),
+                "shards": [],
+                "counts": {"attempted": 0, "kept": 0, "failed": 0},
+                "next_attempt": 0,
+                "created": _now(),
+            }
+        manifest["target_episodes"] = target
+        manifest["max_attempts"] = max_attempts
+        manifest["status"] = "complete" if self._is_done(manifest) else "in_progress"
+        manifest["updated"] = _now()
+        write_json_atomic(path, manifest)
+        return manifest
+
+    def _drop_bad_shards(self, manifest: dict[str, Any]) -> None:
+        good = []
+        for shard in manifest["shards"]:
+            file = self.directory / shard["file"]
+            if file.exists() and sha256_file(file) == shard["sha256"]:
+                good.append(shard)
+                continue
+            # Everything from the first bad shard on is re-generated, keeping attempt order intact.
+            self.repaired.append(shard["file"])
+            break
+        dropped = manifest["shards"][len(good):]
+        for shard in dropped:
+            if shard["file"] not in self.repaired:
+                self.repaired.append(shard["file"])
+            (self.directory / shard["file"]).unlink(missing_ok=True)
+        if dropped:
+            manifest["shards"] = good
+            manifest["next_attempt"] = good[-1]["attempts"][1] if good else 0
+            manifest["counts"] = {
+                "attempted": sum(s["attempts"][1] - s["attempts"][0] for s in good),
+                "kept": sum(s["episodes"] for s in good),
+                "failed": sum(s["failed"] for s in good),
+            }
+            (self.directory / STATS).unlink(missing_ok=True)
+
+    # ---- progress ------------------------------------------------------------------------------
+    @staticmethod
+    def _is_done(manifest: dict[str, Any]) -> bool:
+        return manifest["counts"]["kept"] >= manifest["target_episodes"]
+
+    @property
+    def kept(self) -> int:
+        return self.manifest["counts"]["kept"] + len(self._buffer)
+
+    @property
+    def attempted(self) -> int:
+        return self._next_commit
+
+    @property
+    def failed(self) -> int:
+        return self.manifest["counts"]["failed"] + self._buffer_failed
+
+    @property
+    def done(self) -> bool:
+        return self.kept >= self.manifest["target_episodes"] or self.exhausted
+
+    @property
+    def exhausted(self) -> bool:
+        return self._next_commit >= self.manifest["max_attempts"] and self.kept < self.manifest["target_episodes"]
+
+    def seed_of(self, attempt_index: int) -> int:
+        return self.manifest["base_seed"] + attempt_index
+
+    @property
+    def next_attempt(self) -> int:
+        """First attempt index with no committed result (where a resumed run starts)."""
+        return self._next_commit
+
+    # ---- committing --------------------------------------------------------------------------
+    def add(self, attempt_index: int, episode: Episode | None) -> None:
+        """Record the result of one attempt: an Episode, or None when it failed and is not kept."""
+        if attempt_index < self._next_commit or attempt_index in self._pending:
+            raise DatasetError(f"attempt {attempt_index} was already recorded")
+        self._pending[attempt_index] = episode
+        while self._next_commit in self._pending and not self.done:
+            ep = self._pending.pop(self._next_commit)
+            if ep is not None and (ep.success or self.keep_failed):
+                self._buffer.append((self._next_commit, ep))
+            else:
+                self._buffer_failed += 1
+            self._next_commit += 1
+            if len(self._buffer) >= self.episodes_per_shard:
+                self.flush()
+        if self.done:
+            self._pending.clear()
+
+    def flush(self) -> None:
+        """Write buffered episodes as one shard and update the manifest atomically."""
+        if not self._buffer and not self._buffer_failed:
+            return
+        m = self.manifest
+        first = m["next_attempt"]
+        if self._buffer:
+            index = len(m["shards"])
+            file = SHARD_PATTERN.format(index)
+            demo0 = m["counts"]["kept"]
+            pairs = [(demo0 + i, ep) for i, (_, ep) in enumerate(self._buffer)]
+            digest = write_shard(self.directory / file, pairs, self.env_args)
+            m["shards"].append(
+                {
+                    "file": file,
+                    "episodes": len(pairs),
+                    "samples": int(sum(ep.num_samples for _, ep in pairs)),
+                    "sha256": digest,
+                    "seeds": [ep.seed for _, ep in pairs],
+                    "attempts": [first, self._next_commit],
+                    "failed": self._buffer_failed,
+                }
+            )
+        elif m["shards"]:
+            # Failures after the last shard: extend its attempt range so resume skips them.
+            m["shards"][-1]["attempts"][1] = self._next_commit
+            m["shards"][-1]["failed"] += self._buffer_failed
+        else:
+            return  # failures before any shard are simply re-attempted on resume
+        m["counts"]["kept"] += len(self._buffer)
+        m["counts"]["failed"] += self._buffer_failed
+        m["counts"]["attempted"] = self._next_commit
+        m["next_attempt"] = self._next_commit
+        m["updated"] = _now()
+        self._buffer, self._buffer_failed = [], 0
+        write_json_atomic(self.directory / MANIFEST, m)
+
+    def finish(self) -> dict[str, Any]:
+        """Flush, write stats.json and set the final status (complete only if the target was met)."""
+        self.flush()
+        m = self.manifest
+        if m["counts"]["kept"] > 0:
+            write_json_atomic(self.directory / STATS, compute_stats(FarmDataset(self.directory).episodes(images=False)))
+        if m["counts"]["kept"] >= m["target_episodes"]:
+            m["status"] = "complete"
+        elif self.exhausted:
+            m["status"] = "incomplete"
+            m["status_reason"] = (
+                f"only {m['counts']['kept']} of {m['target_episodes']} episodes succeeded in "
+                f"{m['max_attempts']} attempts; raise --max-attempts or use --keep-failed"
+            )
+        else:
+            m["status"] = "in_progress"
+        m["updated"] = _now()
+        write_json_atomic(self.directory / MANIFEST, m)
+        return m

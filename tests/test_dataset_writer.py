@@ -1,0 +1,85 @@
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from generators.dataset import MANIFEST, DatasetError, DatasetWriter, Episode, FarmDataset
+
+
+def _episode(seed, success=True, steps=4):
+    rng = np.random.default_rng(seed)
+    return Episode(
+        seed=seed, success=success,
+        states=rng.normal(size=(steps, 3)).astype(np.float32),
+        actions=rng.normal(size=(steps, 2)).astype(np.float32),
+        rewards=np.zeros(steps, np.float32), dones=np.eye(steps)[-1].astype(np.uint8),
+        sim_states=rng.normal(size=(steps, 5)), images={"cam": rng.integers(0, 255, (steps, 8, 8, 3), np.uint8)},
+    )
+
+
+def _writer(d, **kw):
+    args = dict(env_id="toy/bot/t", env_config={"image_size": 8}, embodiment={"name": "toy/bot"}, instruction="x",
+                cameras=["cam"], generator={"name": "test", "version": 1}, base_seed=100, target_episodes=6,
+                max_attempts=30, episodes_per_shard=2)
+    args.update(kw)
+    return DatasetWriter(d, **args)
+
+
+def _run(w, stop_after=None, fail=lambda i: i % 3 == 2, order=None):
+    i = w.next_attempt
+    pending = []
+    while not w.done:
+        pending.append(i)
+        i += 1
+        if len(pending) == 3 or w.next_attempt + len(pending) >= w.manifest["max_attempts"]:
+            for j in (order(pending) if order else pending):
+                w.add(j, None if fail(j) else _episode(w.seed_of(j)))
+            pending = []
+        if stop_after is not None and w.kept >= stop_after:
+            return None
+    return w.finish()
+
+
+def _arrays(d):
+    return [(e.seed, e.states.tolist(), e.images["cam"].sum()) for e in FarmDataset(d).episodes()]
+
+
+def test_out_of_order_results_give_the_same_dataset(tmp_path):
+    _run(_writer(tmp_path / "a"))
+    _run(_writer(tmp_path / "b"), order=lambda p: list(reversed(p)))
+    assert _arrays(tmp_path / "a") == _arrays(tmp_path / "b")
+    m = json.loads((tmp_path / "a" / MANIFEST).read_text())
+    assert m["status"] == "complete" and m["counts"] == {"attempted": 8, "kept": 6, "failed": 2}
+
+
+def test_resume_after_interruption_equals_uninterrupted(tmp_path):
+    _run(_writer(tmp_path / "full"))
+    _run(_writer(tmp_path / "cut"), stop_after=3)  # dies with one episode buffered, unflushed
+    assert json.loads((tmp_path / "cut" / MANIFEST).read_text())["status"] == "in_progress"
+    _run(_writer(tmp_path / "cut"))
+    assert _arrays(tmp_path / "full") == _arrays(tmp_path / "cut")
+
+
+def test_corrupt_shard_is_regenerated_not_kept(tmp_path):
+    _run(_writer(tmp_path / "d"))
+    before = _arrays(tmp_path / "d")
+    shard = tmp_path / "d" / "shard-00001.hdf5"
+    shard.write_bytes(shard.read_bytes()[:100])  # truncated
+    w = _writer(tmp_path / "d")
+    assert w.repaired == ["shard-00001.hdf5", "shard-00002.hdf5"] and not w.done
+    _run(w)
+    assert _arrays(tmp_path / "d") == before
+    with h5py.File(shard) as f:
+        assert f["data"].attrs["total"] > 0
+
+
+def test_changed_settings_refuse_to_mix(tmp_path):
+    _run(_writer(tmp_path / "e"))
+    with pytest.raises(DatasetError, match="base_seed"):
+        _writer(tmp_path / "e", base_seed=7)
+
+
+def test_max_attempts_marks_incomplete(tmp_path):
+    m = _run(_writer(tmp_path / "f", max_attempts=4), fail=lambda i: i != 0)
+    assert m["status"] == "incomplete" and "max-attempts" in m["status_reason"]
