@@ -17,7 +17,7 @@ from typing import Any, Iterable
 from envs.spec import BASE_CONFIG, EmbodimentSpec, EnvSpec, TaskSpec, check_json_serialisable
 
 _REGISTRY: dict[str, EnvSpec] = {}
-_CORE_MODULES = {"spec", "registry", "base", "check", "rendering"}
+_CORE_MODULES = {"spec", "registry", "base", "check", "rendering", "preview"}
 _ENTRY_POINT_GROUP = "hpt_farm.envs"  # third-party packages can add embodiments here
 _loaded = False
 
