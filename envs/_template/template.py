@@ -39,12 +39,13 @@ TASKS = (TaskSpec("reach", "move the fingertip to the red target", max_episode_s
 
 _XML = """
 <mujoco>
+  <compiler angle="radian"/>
   <option timestep="0.01"/>
   <worldbody>
     <light pos="0 0 2"/>
     <camera name="top" pos="0 0 1.1" xyaxes="1 0 0 0 1 0"/>
     <geom type="plane" size="0.6 0.6 0.01" rgba="0.8 0.8 0.8 1"/>
-    <body name="link0" pos="0 0 0.02">
+    <body name="link0" pos="0 0 0.05">
       <joint name="joint0" type="hinge" axis="0 0 1" damping="0.05"/>
       <geom type="capsule" fromto="0 0 0 0.2 0 0" size="0.02" rgba="0.2 0.4 0.8 1"/>
       <body name="link1" pos="0.2 0 0">
