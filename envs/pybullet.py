@@ -377,6 +377,13 @@ class PyBulletTableTopEnv(FarmEnv):
             }
         return self._cache
 
+    def scene(self) -> dict:
+        """Privileged object poses for scripted experts: cube position and yaw, target position."""
+        now = self._read()
+        x, y, z, w = now["cube_quat"]
+        yaw = float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+        return {"cube": now["cube"].copy(), "cube_yaw": yaw, "target": now["target"].copy()}
+
     def _get_state(self) -> np.ndarray:
         now = self._read()
         return np.concatenate([now["q_arm"], now["tcp"], [now["opening"]]])
