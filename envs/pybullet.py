@@ -267,7 +267,6 @@ class PyBulletTableTopEnv(FarmEnv):
         self.home_q = self._solve_home()
         self._build_scene()
         self._cache: dict | None = None
-        self._initial_state = None
 
     def _index_joints(self) -> None:
         c, joints, links = self.client, {}, {}
@@ -303,33 +302,42 @@ class PyBulletTableTopEnv(FarmEnv):
         table_col = c.createCollisionShape(pb.GEOM_BOX, halfExtents=table_half)
         table_vis = c.createVisualShape(pb.GEOM_BOX, halfExtents=table_half, rgbaColor=(0.72, 0.6, 0.45, 1))
         self.table = c.createMultiBody(0, table_col, table_vis, basePosition=(0.35, 0, TABLE_TOP - table_half[2]))
-        cube_col = c.createCollisionShape(pb.GEOM_BOX, halfExtents=(CUBE_HALF,) * 3)
-        cube_vis = c.createVisualShape(pb.GEOM_BOX, halfExtents=(CUBE_HALF,) * 3, rgbaColor=(0.85, 0.1, 0.1, 1))
-        self.cube = c.createMultiBody(0.05, cube_col, cube_vis, basePosition=(0.5, 0, CUBE_HALF))
-        c.changeDynamics(self.cube, -1, lateralFriction=1.0, spinningFriction=0.001)
         marker = c.createVisualShape(pb.GEOM_CYLINDER, radius=0.03, length=0.002, rgbaColor=(0.1, 0.75, 0.2, 1))
         self.target = c.createMultiBody(0, -1, marker, basePosition=(0.5, 0.1, TABLE_TOP + 0.001))
+        self._cube_shapes = (
+            c.createCollisionShape(pb.GEOM_BOX, halfExtents=(CUBE_HALF,) * 3),
+            c.createVisualShape(pb.GEOM_BOX, halfExtents=(CUBE_HALF,) * 3, rgbaColor=(0.85, 0.1, 0.1, 1)),
+        )
+        self.cube = None
+        self._spawn_cube((0.5, 0.0, TABLE_TOP + CUBE_HALF), (0, 0, 0, 1))
+
+    def _spawn_cube(self, position, orientation) -> None:
+        """A fresh cube body: PyBullet keeps contact caches per body, and teleporting an old cube would
+        let the previous episode's contacts change this one's first steps (same seed, same episode)."""
+        c, pb = self.client, self._pb
+        if self.cube is not None:
+            c.removeBody(self.cube)
+        self.cube = c.createMultiBody(0.05, *self._cube_shapes, basePosition=position, baseOrientation=orientation)
+        c.changeDynamics(self.cube, -1, lateralFriction=1.0, spinningFriction=0.001,
+                         activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING)
+
+    def _home_robot(self) -> None:
         for i, q in zip(self.arm_idx, self.home_q):
-            c.resetJointState(self.robot, i, q)
+            self.client.resetJointState(self.robot, i, q, 0.0)
         for i in self.finger_idx:
-            c.resetJointState(self.robot, i, self.arm.gripper_open)
+            self.client.resetJointState(self.robot, i, self.arm.gripper_open, 0.0)
 
     # ---- FarmEnv hooks ---------------------------------------------------------------------------
     def _reset_sim(self, seed, options) -> None:
         c = self.client
-        # Restoring one saved snapshot also restores PyBullet's contact cache, so an episode does not
-        # depend on the one before it (same seed, same episode).
-        if self._initial_state is None:
-            self._initial_state = c.saveState()
-        c.restoreState(self._initial_state)
         rng = np.random.default_rng(seed)
         cube_xy = rng.uniform(WORKSPACE_LOW, WORKSPACE_HIGH)
         yaw = rng.uniform(-np.pi / 4, np.pi / 4)
         target_xy = cube_xy
         while np.linalg.norm(target_xy - cube_xy) < TARGET_MIN_DISTANCE:
             target_xy = rng.uniform(WORKSPACE_LOW, WORKSPACE_HIGH)
-        c.resetBasePositionAndOrientation(self.cube, (*cube_xy, TABLE_TOP + CUBE_HALF),
-                                          c.getQuaternionFromEuler((0, 0, yaw)))
+        self._home_robot()
+        self._spawn_cube((*cube_xy, TABLE_TOP + CUBE_HALF), c.getQuaternionFromEuler((0, 0, yaw)))
         # pick-cube has no target: its marker waits under the table, out of every camera's view.
         target_z = TABLE_TOP + 0.001 if self.goal == "place" else TABLE_TOP - 0.5
         c.resetBasePositionAndOrientation(self.target, (*target_xy, target_z), (0, 0, 0, 1))
@@ -434,7 +442,7 @@ class PyBulletTableTopEnv(FarmEnv):
         if state.shape != (16 + 2 * n,):
             raise ValueError(f"{self.env_spec.id}: sim state needs {16 + 2 * n} values, got {state.shape}")
         c = self.client
-        c.resetBasePositionAndOrientation(self.cube, state[0:3], state[3:7])
+        self._spawn_cube(state[0:3], state[3:7])
         c.resetBaseVelocity(self.cube, state[7:10], state[10:13])
         c.resetBasePositionAndOrientation(self.target, state[13:16], (0, 0, 0, 1))
         for k, i in enumerate(self.movable_idx):
