@@ -1,0 +1,126 @@
+"""EvalConfig (what `farm eval` was asked) and the plan: every (policy x env x episode), checked.
+
+Everything that can be wrong with the request is found here, before any simulator starts: unknown
+envs, unavailable simulators, missing experts, checkpoints without a stem/head for an embodiment,
+state/action dimension mismatches.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from evaluation.policies import CHECKPOINT, PolicyRef, check_policy_fits, parse_policy
+from evaluation.suites import expand_suites
+from evaluation.tasks import EpisodeTask
+
+
+@dataclass
+class EvalConfig:
+    """One evaluation run. Episode k of every (policy, env) uses seed `base_seed + k` (paired)."""
+
+    policies: list[str]
+    envs: list[str]  # ids or globs
+    out: str
+    episodes: int
+    suites: list[str] = field(default_factory=list)
+    workers: int | None = None  # None: one per CPU of the cluster
+    base_seed: int = 0
+    videos: int = 0  # record the first K episodes of every (policy, env)
+    max_steps: int | None = None  # None: each task's own limit
+    image_size: int = 128
+    render_images: bool = False  # render every step even for policies that do not look (benchmarks)
+    retries: int = 2  # re-runs of an episode whose simulator crashed or hung
+    step_timeout_s: float = 60.0
+    render_threads: int | None = None  # llvmpipe threads per worker; None: leave Mesa's default
+    address: str | None = None
+    env_modules: list[str] = field(default_factory=list)  # extra modules that register envs
+    batch_wait_s: float = 0.02  # longest a checkpoint's batch waits for slower envs
+
+    def validate(self) -> None:
+        if not self.policies:
+            raise ValueError("no --policy given; use expert, random or a checkpoint directory")
+        if not self.envs and not self.suites:
+            raise ValueError("no --env or --suite given (farm envs lists the ids)")
+        for name, value, low in (("--episodes", self.episodes, 1), ("--videos", self.videos, 0),
+                                 ("--retries", self.retries, 0)):
+            if not isinstance(value, int) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        if self.workers is not None and self.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {self.workers}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"--max-steps must be >= 1, got {self.max_steps}")
+        if self.step_timeout_s <= 0:
+            raise ValueError(f"--step-timeout must be > 0 seconds, got {self.step_timeout_s}")
+
+    def settings(self, policies: list[PolicyRef]) -> dict[str, Any]:
+        """What the records of a run directory depend on (checked again when a run continues)."""
+        return {
+            "base_seed": self.base_seed,
+            "max_steps": self.max_steps,
+            "image_size": self.image_size,
+            "render_images": self.render_images,
+            "policies": {p.name: p.identity() for p in policies},
+            "policy_paths": {p.name: p.path for p in policies if p.path},
+        }
+
+
+@dataclass
+class EvalPlan:
+    config: EvalConfig
+    policies: list[PolicyRef]
+    env_ids: list[str]
+    tasks: list[EpisodeTask]
+
+    def policy(self, name: str) -> PolicyRef:
+        return next(p for p in self.policies if p.name == name)
+
+
+def build_plan(config: EvalConfig) -> EvalPlan:
+    """Resolve policies and envs, check every pairing, and list the episodes (env-major order)."""
+    import importlib
+
+    import envs
+
+    config.validate()
+    for module in config.env_modules:
+        importlib.import_module(module)
+    policies = _unique([parse_policy(p) for p in config.policies])
+    env_ids = envs.match(list(config.envs) + expand_suites(config.suites))
+    specs = [envs.spec(e) for e in env_ids]
+    for env_spec in specs:
+        reason = env_spec.unavailable_reason()
+        if reason:
+            raise envs.SimulatorUnavailable(reason)
+        for policy in policies:
+            check_policy_fits(policy, env_spec)
+    tasks = [
+        EpisodeTask(policy=p.name, policy_kind=p.kind, env=s.id, episode=k, seed=config.base_seed + k,
+                    env_config=env_config(config, p, s), video=k < config.videos)
+        for s in specs for p in policies for k in range(config.episodes)
+    ]
+    return EvalPlan(config=config, policies=policies, env_ids=env_ids, tasks=tasks)
+
+
+def env_config(config: EvalConfig, policy: PolicyRef, env_spec) -> dict[str, Any]:
+    """envs.make overrides: a checkpoint sees the cameras and image size it was trained with."""
+    out: dict[str, Any] = {"image_size": config.image_size, "render_images": config.render_images,
+                           "cameras": None}
+    if config.max_steps is not None:
+        out["max_episode_steps"] = config.max_steps
+    if policy.kind == CHECKPOINT:
+        cameras, size = policy.image_config(env_spec.embodiment.domain)
+        if cameras:
+            out.update(render_images=True, cameras=cameras, image_size=int(size or config.image_size))
+    return out
+
+
+def _unique(policies: list[PolicyRef]) -> list[PolicyRef]:
+    names: dict[str, PolicyRef] = {}
+    for p in policies:
+        if p.name in names:
+            if names[p.name].path != p.path:
+                raise ValueError(f"two policies are both named {p.name!r} ({names[p.name].path} and {p.path}); "
+                                 "rename one checkpoint directory")
+            continue
+        names[p.name] = p
+    return list(names.values())

@@ -1,0 +1,179 @@
+"""Which policy acts: `expert`, `random` or an HPT checkpoint directory, and how each is checked.
+
+Expert and random policies run inside the simulator worker (an expert reads privileged simulator
+state, so it must live beside its env). A checkpoint runs in one `PolicyServer` actor that batches
+the steps of every env currently running it (evaluation/policy_server.py).
+"""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+EXPERT, RANDOM, CHECKPOINT = "expert", "random", "checkpoint"
+CHECKPOINT_SKIP = {"train_state.pt"}  # optimizer state: not needed to act, often the largest file
+
+
+class PolicyMismatch(ValueError):
+    """A policy cannot act in an env: no stem/head for its embodiment, or dimensions differ."""
+
+
+@dataclass(frozen=True)
+class PolicyRef:
+    """A policy named on the command line. `name` is its id in records and reports."""
+
+    name: str
+    kind: str
+    path: str | None = None
+    embodiments: dict[str, dict[str, Any]] = field(default_factory=dict, compare=False, hash=False)
+    sha256: str | None = None
+
+    @property
+    def runs_in_worker(self) -> bool:
+        return self.kind in (EXPERT, RANDOM)
+
+    def identity(self) -> dict[str, Any]:
+        """What must stay the same for records under this name to be comparable across runs."""
+        return {"kind": self.kind, "sha256": self.sha256} if self.kind == CHECKPOINT else {"kind": self.kind}
+
+    def image_config(self, domain: str) -> tuple[list[str], int | None]:
+        """Cameras and image size the checkpoint was trained with on `domain` ([] and None: state only)."""
+        emb = self.embodiments.get(domain, {})
+        return list(emb.get("cameras") or []), emb.get("image_size")
+
+
+def parse_policy(text: str) -> PolicyRef:
+    """`expert`, `random`, or a checkpoint directory (with config.json) from `farm train`."""
+    if text in (EXPERT, RANDOM):
+        return PolicyRef(name=text, kind=text)
+    path = Path(text).expanduser()
+    if not path.is_dir() or not (path / "config.json").exists():
+        raise FileNotFoundError(
+            f"policy {text!r} is neither 'expert', 'random' nor a checkpoint directory with config.json "
+            "(e.g. the --out of `farm train`)"
+        )
+    return load_checkpoint_ref(path)
+
+
+def load_checkpoint_ref(path: Path) -> PolicyRef:
+    """Read a checkpoint's embodiments through hpt's loader, before any simulator starts."""
+    try:
+        import hpt
+    except ImportError as exc:
+        raise ImportError(f"evaluating checkpoint {str(path)!r} needs the hpt package: {exc}") from None
+    policy = hpt.Policy.load(str(path), device="cpu")
+    embodiments = {d: dict(v) for d, v in policy.embodiments.items()}
+    name = path.resolve().name
+    if name in (EXPERT, RANDOM):
+        raise ValueError(f"checkpoint directory {str(path)!r} is named like a built-in policy; rename it")
+    return PolicyRef(name=name, kind=CHECKPOINT, path=str(path.resolve()), embodiments=embodiments,
+                     sha256=checkpoint_digest(path))
+
+
+def checkpoint_digest(path: Path) -> str:
+    """sha256 over the files a checkpoint acts with (names and contents)."""
+    digest = hashlib.sha256()
+    for file in checkpoint_files(path):
+        digest.update(file.name.encode())
+        digest.update(file.read_bytes())
+    return digest.hexdigest()
+
+
+def checkpoint_files(path: Path) -> list[Path]:
+    return sorted(p for p in Path(path).iterdir() if p.is_file() and p.name not in CHECKPOINT_SKIP)
+
+
+def check_policy_fits(policy: PolicyRef, env_spec) -> None:
+    """Raise PolicyMismatch (naming both sides) unless `policy` can act in `env_spec`'s embodiment."""
+    if policy.kind == EXPERT:
+        from generators.experts import has_expert
+
+        if not has_expert(env_spec.id):
+            raise PolicyMismatch(f"policy 'expert': no scripted expert covers env {env_spec.id!r}; "
+                                 "drop the env or evaluate another policy on it")
+        return
+    if policy.kind != CHECKPOINT:
+        return
+    emb = env_spec.embodiment
+    have = policy.embodiments.get(emb.domain)
+    if have is None:
+        raise PolicyMismatch(
+            f"checkpoint {policy.name!r} has no stem/head for embodiment {emb.domain!r} (env {env_spec.id}); "
+            f"it was trained on {sorted(policy.embodiments)}. Train or fine-tune it on {emb.domain} data"
+        )
+    for what, ours in (("state_dim", emb.state_dim), ("action_dim", emb.action_dim)):
+        if int(have.get(what, -1)) != ours:
+            raise PolicyMismatch(
+                f"checkpoint {policy.name!r} expects {what}={have.get(what)} for {emb.domain}, "
+                f"env {env_spec.id} has {what}={ours}; the checkpoint was trained on a different "
+                f"{'proprioception' if what == 'state_dim' else 'action space'} definition"
+            )
+    cameras, _ = policy.image_config(emb.domain)
+    missing = [c for c in cameras if c not in emb.cameras]
+    if missing:
+        raise PolicyMismatch(
+            f"checkpoint {policy.name!r} uses camera(s) {missing} for {emb.domain}, "
+            f"env {env_spec.id} has cameras {list(emb.cameras)}"
+        )
+
+
+# ---- policies as they act inside a simulator worker --------------------------------------------
+class RandomActor:
+    """Uniform actions in the env's bounds, from an RNG seeded by the episode seed (reproducible)."""
+
+    def __init__(self, env):
+        self.env = env
+
+    def begin(self, seed: int) -> None:
+        self.rng = np.random.default_rng([seed, 0x5EED])
+
+    def act(self, obs) -> np.ndarray:
+        space = self.env.action_space
+        return self.rng.uniform(space.low, space.high).astype(np.float32)
+
+    def end(self) -> None:
+        pass
+
+
+class ExpertActor:
+    """The env's scripted expert (generators.experts), reading privileged state through the env."""
+
+    def __init__(self, env, env_id: str):
+        from generators.experts import expert_for
+
+        self.env = env
+        self.expert = expert_for(env_id)
+
+    def begin(self, seed: int) -> None:
+        self.expert.reset(self.env, seed)
+
+    def act(self, obs) -> np.ndarray:
+        return self.expert.act(obs, self.env)
+
+    def end(self) -> None:
+        pass
+
+
+class ServedActor:
+    """A checkpoint served by a PolicyServer actor: each step is one row of a batched forward pass."""
+
+    def __init__(self, server, slot: int, domain: str):
+        self.server, self.slot, self.domain = server, slot, domain
+
+    def begin(self, seed: int) -> None:
+        import ray
+
+        ray.get(self.server.begin.remote(self.slot, self.domain))
+
+    def act(self, obs) -> np.ndarray:
+        import ray
+
+        return ray.get(self.server.act.remote(self.slot, self.domain, obs))
+
+    def end(self) -> None:
+        import ray
+
+        ray.get(self.server.end.remote(self.slot, self.domain))

@@ -1,0 +1,66 @@
+"""EpisodeRecord: what one finished evaluation episode leaves in the results store."""
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+OK = "ok"
+POLICY_ERROR = "policy_error"  # NaN / mis-shaped action: the policy's fault, counted as a failure
+SIM_ERROR = "sim_error"  # crash, hang or exception of the simulator after every retry: not the policy's fault
+STATUSES = (OK, POLICY_ERROR, SIM_ERROR)
+
+
+@dataclass(frozen=True)
+class EpisodeKey:
+    """Identity of one episode: the store holds at most one record per key."""
+
+    policy: str
+    env: str
+    seed: int
+
+    def __str__(self) -> str:
+        return f"{self.policy} on {self.env} seed {self.seed}"
+
+
+@dataclass
+class EpisodeRecord:
+    """One finished episode. `success` is None for simulator errors (they are not policy outcomes)."""
+
+    policy: str
+    env: str
+    seed: int
+    episode: int  # index within the (policy, env) run: seed = base_seed + episode
+    status: str
+    success: bool | None
+    episode_return: float
+    length: int
+    wall_time_s: float
+    worker: str
+    retries: int = 0
+    retry_reasons: list[str] = field(default_factory=list)
+    video: str | None = None
+    error: str | None = None
+    finished_at: float = field(default_factory=time.time)
+
+    def __post_init__(self) -> None:
+        if self.status not in STATUSES:
+            raise ValueError(f"episode record status {self.status!r} is not one of {STATUSES}")
+
+    @property
+    def key(self) -> EpisodeKey:
+        return EpisodeKey(self.policy, self.env, int(self.seed))
+
+    @property
+    def counts_for_policy(self) -> bool:
+        """Whether this episode is evidence about the policy (simulator errors are not)."""
+        return self.status != SIM_ERROR
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, row: dict[str, Any]) -> "EpisodeRecord":
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in row.items() if k in names})

@@ -1,0 +1,270 @@
+"""The evaluation driver: build -> schedule -> collect -> write.
+
+Each simulator worker runs one episode at a time and gets the next the moment it reports back, so
+no env waits for the slowest episode of a batch. The driver watches heartbeats: a worker stuck in a
+step longer than the step timeout is killed and restarted by Ray, and its episode goes back to the
+queue with the same seed, at most `retries` times, then is recorded as a simulator error.
+"""
+from __future__ import annotations
+
+import os
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from evaluation.plan import EvalConfig, EvalPlan, build_plan
+from evaluation.policies import CHECKPOINT, checkpoint_files
+from evaluation.progress import Progress
+from evaluation.records import SIM_ERROR, EpisodeRecord
+from evaluation.store import ResultsStore
+from evaluation.tasks import EpisodeTask
+from evaluation.worker import EpisodeOutcome, simulator_worker_actor
+
+HEARTBEAT_EVERY_S = 1.0
+HEARTBEAT_GRACE_S = 5.0  # a worker that cannot answer its heartbeat this long holds the GIL: stuck
+MAKE_TIMEOUT_S = 300.0  # creating an env (model compile, first GL context) is slow but bounded
+
+
+@dataclass
+class EvalSummary:
+    out: str
+    planned: int
+    skipped: int  # already in the store from an earlier run
+    ran: int
+    records: list[EpisodeRecord] = field(default_factory=list)
+    wall_time_s: float = 0.0
+    policy_batches: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    @property
+    def episodes_per_s(self) -> float:
+        return self.ran / self.wall_time_s if self.wall_time_s > 0 else 0.0
+
+
+def evaluate(config: EvalConfig, progress_stream=None) -> EvalSummary:
+    """Run every episode of `config` not yet in its results store; returns what happened."""
+    plan = build_plan(config)
+    start = time.perf_counter()
+    with ResultsStore(config.out, config.settings(plan.policies)) as store:
+        todo = [t for t in plan.tasks if t.key not in store.done]
+        already = [store.done[t.key] for t in plan.tasks if t.key in store.done]
+        summary = EvalSummary(out=config.out, planned=len(plan.tasks), skipped=len(already), ran=0)
+        if todo:
+            progress = Progress(len(plan.tasks), already, stream=progress_stream)
+            run = _Run(plan, store, progress)
+            try:
+                run.execute(todo)
+            finally:
+                summary.policy_batches = run.policy_stats()
+                run.close()
+            progress.maybe_print(force=True)
+            summary.ran = run.recorded
+        summary.records = [store.done[t.key] for t in plan.tasks if t.key in store.done]
+    summary.wall_time_s = time.perf_counter() - start
+    return summary
+
+
+class _Run:
+    """One scheduling pass over the episodes still to do."""
+
+    def __init__(self, plan: EvalPlan, store: ResultsStore, progress: Progress):
+        import cluster
+
+        self.plan, self.config, self.store, self.progress = plan, plan.config, store, progress
+        cluster.connect(self.config.address)
+        self.recorded = 0
+        self.servers = self._start_policy_servers()
+        self.workers: list[Any] = []
+        self.busy: dict[Any, tuple[int, EpisodeTask, float]] = {}  # ref -> (worker, task, submitted)
+        self.recovering: dict[Any, int] = {}  # ready() ref -> worker being restarted
+        self.last_env: dict[int, str] = {}
+        self.stuck_strikes: dict[int, float] = {}
+        self.kill_reasons: dict[int, str] = {}
+
+    # ---- build ---------------------------------------------------------------------------------
+    def _start_policy_servers(self) -> dict[str, Any]:
+        import ray
+
+        from evaluation.policy_server import policy_server_actor
+
+        wanted = {t.policy for t in self.plan.tasks} & {p.name for p in self.plan.policies if p.kind == CHECKPOINT}
+        if not wanted:
+            return {}
+        gpus = float(ray.cluster_resources().get("GPU", 0.0))
+        share = min(1.0, gpus / len(wanted)) if gpus else 0.0  # several checkpoints share one GPU
+        servers = {}
+        for name in sorted(wanted):
+            files = {f.name: f.read_bytes() for f in checkpoint_files(Path(self.plan.policy(name).path))}
+            servers[name] = policy_server_actor(ray.put(files), num_gpus=share, device="cuda" if share else "cpu",
+                                                max_wait_s=self.config.batch_wait_s)
+        ray.get([s.ready.remote() for s in servers.values()])
+        return servers
+
+    def _start_workers(self, n: int) -> None:
+        modules = [m for m in os.environ.get("FARM_ENV_MODULES", "").split(",") if m] + list(self.config.env_modules)
+        self.workers = [
+            simulator_worker_actor(i, env_modules=modules, servers=self.servers,
+                                   render_threads=self.config.render_threads)
+            for i in range(n)
+        ]
+
+    def _worker_count(self, todo: int) -> int:
+        import ray
+
+        n = self.config.workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+        return max(1, min(n, todo))
+
+    # ---- schedule and collect ------------------------------------------------------------------
+    def execute(self, todo: list[EpisodeTask]) -> None:
+        import ray
+
+        self._start_workers(self._worker_count(len(todo)))
+        queue = deque(todo)
+        idle = list(range(len(self.workers)))
+        next_heartbeat = time.monotonic() + HEARTBEAT_EVERY_S
+        while queue or self.busy or self.recovering:
+            while idle and queue:
+                self._submit(idle.pop(0), queue)
+            waiting = list(self.busy) + list(self.recovering)
+            ready, _ = ray.wait(waiting, num_returns=1, timeout=HEARTBEAT_EVERY_S)
+            for ref in ready:
+                if ref in self.recovering:
+                    idle.extend(self._recovered(ref))
+                else:
+                    idle.extend(self._collect(ref, queue))
+            if time.monotonic() >= next_heartbeat:
+                self._watch_heartbeats()
+                next_heartbeat = time.monotonic() + HEARTBEAT_EVERY_S
+
+    def _submit(self, worker: int, queue: deque) -> None:
+        task = _take(queue, self.last_env.get(worker))
+        self.last_env[worker] = task.env
+        ref = self.workers[worker].run_episode.remote(task)
+        self.busy[ref] = (worker, task, time.monotonic())
+
+    def _collect(self, ref, queue: deque) -> list[int]:
+        """Record a finished episode, or requeue it after a crash; returns workers free for work."""
+        import ray
+
+        worker, task, _ = self.busy.pop(ref)
+        try:
+            outcome: EpisodeOutcome = ray.get(ref)
+        except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError) as exc:
+            reason = self.kill_reasons.pop(worker, None) or f"worker died ({type(exc).__name__})"
+            self._requeue_or_fail(task, queue, reason, worker="?")
+            self._recover(worker)
+            return []
+        if outcome.retryable:
+            self._requeue_or_fail(task, queue, outcome.error or "simulator error", worker=outcome.worker)
+        else:
+            self._record(task, outcome)
+        return [worker]
+
+    def _requeue_or_fail(self, task: EpisodeTask, queue: deque, reason: str, worker: str) -> None:
+        if task.retries < self.config.retries:
+            queue.appendleft(task.retried(reason))
+            return
+        final = task.retried(reason)
+        self._write(EpisodeRecord(
+            policy=task.policy, env=task.env, seed=task.seed, episode=task.episode, status=SIM_ERROR,
+            success=None, episode_return=0.0, length=0, wall_time_s=0.0, worker=worker,
+            retries=task.retries, retry_reasons=list(final.retry_reasons),
+            error=f"gave up after {task.retries + 1} attempts; last: {reason}",
+        ))
+
+    def _record(self, task: EpisodeTask, outcome: EpisodeOutcome) -> None:
+        video = self._save_video(task, outcome) if outcome.video_mp4 else None
+        self._write(EpisodeRecord(
+            policy=task.policy, env=task.env, seed=task.seed, episode=task.episode, status=outcome.status,
+            success=outcome.success, episode_return=outcome.episode_return, length=outcome.length,
+            wall_time_s=outcome.wall_time_s, worker=outcome.worker, retries=task.retries,
+            retry_reasons=list(task.retry_reasons), video=video, error=outcome.error,
+        ))
+
+    def _write(self, record: EpisodeRecord) -> None:
+        if self.store.append(record):
+            self.recorded += 1
+            self.progress.update(record)
+
+    def _save_video(self, task: EpisodeTask, outcome: EpisodeOutcome) -> str:
+        verdict = "success" if outcome.success else "failure"
+        rel = Path("videos") / task.policy / task.env.replace("/", "__") / f"ep{task.episode:04d}-seed{task.seed}-{verdict}.mp4"
+        path = Path(self.config.out) / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".mp4.tmp")
+        tmp.write_bytes(outcome.video_mp4)
+        os.replace(tmp, path)
+        return str(rel)
+
+    # ---- reliability ---------------------------------------------------------------------------
+    def _recover(self, worker: int) -> None:
+        """Wait (without blocking the others) until Ray has restarted `worker`'s actor."""
+        self.recovering[self.workers[worker].ready.remote()] = worker
+
+    def _recovered(self, ref) -> list[int]:
+        import ray
+
+        worker = self.recovering.pop(ref)
+        try:
+            ray.get(ref)
+        except ray.exceptions.RayError:  # still restarting: ask again
+            time.sleep(0.2)
+            self._recover(worker)
+            return []
+        return [worker]
+
+    def _watch_heartbeats(self) -> None:
+        """Kill workers stuck in one step longer than the step timeout; Ray restarts them."""
+        import ray
+
+        running = {w: (ref, task) for ref, (w, task, _) in self.busy.items()}
+        if not running:
+            return
+        beats = {self.workers[w].heartbeat.remote(): w for w in running}
+        ready, late = ray.wait(list(beats), num_returns=len(beats), timeout=HEARTBEAT_GRACE_S)
+        for ref in ready:
+            try:
+                beat = ray.get(ref)
+            except ray.exceptions.RayError:
+                continue  # the worker died; its episode's own ref reports that
+            limit = MAKE_TIMEOUT_S if beat["phase"] == "make" else self.config.step_timeout_s
+            if beat["phase"] in ("make", "reset", "step") and beat["busy_s"] > limit:
+                self._kill(beats[ref], f"{beat['phase']} hung for more than {limit:g}s (step timeout)")
+        for ref in late:
+            worker = beats[ref]
+            self.stuck_strikes[worker] = self.stuck_strikes.get(worker, 0) + HEARTBEAT_GRACE_S
+            if self.stuck_strikes[worker] >= max(self.config.step_timeout_s, HEARTBEAT_GRACE_S):
+                self._kill(worker, f"unresponsive for {self.stuck_strikes[worker]:g}s (step timeout)")
+
+    def _kill(self, worker: int, reason: str) -> None:
+        import ray
+
+        self.stuck_strikes.pop(worker, None)
+        self.kill_reasons[worker] = reason  # its episode's failure is then reported as a hang, not a crash
+        ray.kill(self.workers[worker], no_restart=False)
+
+    # ---- teardown ------------------------------------------------------------------------------
+    def policy_stats(self) -> dict[str, dict[str, float]]:
+        import ray
+
+        try:
+            return {name: ray.get(s.stats.remote(), timeout=10) for name, s in self.servers.items()}
+        except ray.exceptions.RayError:
+            return {}
+
+    def close(self) -> None:
+        import ray
+
+        for actor in self.workers + list(self.servers.values()):
+            ray.kill(actor, no_restart=True)
+
+
+def _take(queue: deque, env: str | None) -> EpisodeTask:
+    """The next episode, preferring the env this worker already has loaded (env creation is slow)."""
+    if env is not None and queue[0].env != env:
+        for i, task in enumerate(queue):
+            if task.env == env:
+                del queue[i]
+                return task
+    return queue.popleft()

@@ -1,0 +1,205 @@
+"""SimulatorWorker: a Ray actor that keeps envs alive and runs whole episodes, one at a time.
+
+The worker reports what it is doing through `heartbeat()` (its own thread), so the scheduler can
+see a step that hangs and replace the actor; the episode is then re-run with the same seed.
+"""
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import socket
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import ray
+
+from evaluation.policies import EXPERT, RANDOM, ExpertActor, RandomActor, ServedActor
+from evaluation.records import OK, POLICY_ERROR, SIM_ERROR
+from evaluation.tasks import EpisodeTask
+from evaluation.video import encode_mp4, tile_cameras
+
+MAX_CACHED_ENVS = 3  # envs per worker; each holds a simulator and maybe a GL context
+
+
+class PolicyFailure(Exception):
+    """The policy raised, or returned a non-finite or mis-shaped action."""
+
+
+@dataclass
+class EpisodeOutcome:
+    """What a worker returns for one episode; the scheduler turns it into an EpisodeRecord."""
+
+    status: str
+    success: bool | None
+    episode_return: float
+    length: int
+    wall_time_s: float
+    worker: str
+    error: str | None = None
+    retryable: bool = False  # a simulator failure: re-run the episode with the same seed
+    video_mp4: bytes | None = None
+
+
+class SimulatorWorker:
+    """Actor body; create with `simulator_worker_actor(...)`."""
+
+    def __init__(self, slot: int, env_modules: tuple[str, ...] = (), servers: dict | None = None,
+                 render_threads: int | None = None):
+        if render_threads:
+            # Mesa's llvmpipe reads this when the first GL context is made: how many threads one
+            # frame may use. Workers x threads should match the cores, not exceed them.
+            os.environ["LP_NUM_THREADS"] = str(render_threads)
+        for module in env_modules:
+            importlib.import_module(module)
+        import envs
+
+        envs.load_all()
+        self.slot = slot
+        self.servers = servers or {}
+        self.name = f"{socket.gethostname()}:{os.getpid()}"
+        self._envs: OrderedDict[str, Any] = OrderedDict()
+        self._phase: str | None = None
+        self._since = 0.0
+        self._doing = ""
+
+    @ray.method(concurrency_group="episodes")
+    def ready(self) -> str:
+        return self.name
+
+    @ray.method(concurrency_group="watch")
+    def heartbeat(self) -> dict[str, Any]:
+        """The current phase ("make", "reset", "step", "policy" or None) and how long it has lasted."""
+        busy = time.monotonic() - self._since if self._phase else 0.0
+        return {"phase": self._phase, "busy_s": busy, "doing": self._doing, "worker": self.name}
+
+    @ray.method(concurrency_group="episodes")
+    def run_episode(self, task: EpisodeTask) -> EpisodeOutcome:
+        """Run `task` from env.reset(seed) to termination/truncation and say how it went."""
+        start = time.perf_counter()
+        self._doing = str(task.key)
+        try:
+            return self._run(task, start)
+        finally:
+            self._phase, self._doing = None, ""
+
+    def _run(self, task: EpisodeTask, start: float) -> EpisodeOutcome:
+        config = video_config(task) if task.video else task.env_config
+        try:
+            self._enter("make")
+            env = self._env(task.env, config)
+            actor = self._policy(task, env)
+        except Exception as exc:  # env creation failing is a simulator failure: retry elsewhere/later
+            return self._outcome(SIM_ERROR, None, 0.0, 0, start, f"env creation: {_describe(exc)}", retryable=True)
+        episode_return, length, frames = 0.0, 0, []
+        try:
+            self._enter("reset")
+            obs, info = env.reset(seed=task.seed)
+            self._enter("policy")
+            actor.begin(task.seed)
+            success, done = bool(info["success"]), False
+            while not done:
+                if task.video:
+                    frames.append(tile_cameras(obs["images"]))
+                action = self._act(actor, obs, env)
+                self._enter("step")
+                obs, reward, terminated, truncated, info = env.step(action)
+                episode_return += float(reward)
+                length += 1
+                success = success or bool(info["success"])
+                done = terminated or truncated
+            if task.video:
+                frames.append(tile_cameras(obs["images"]))
+        except PolicyFailure as exc:
+            return self._outcome(POLICY_ERROR, False, episode_return, length, start, str(exc))
+        except Exception as exc:  # the simulator raised mid-episode: its state is suspect, drop the env
+            self._drop(task.env, config)
+            return self._outcome(SIM_ERROR, None, episode_return, length, start,
+                                 f"{self._phase}: {_describe(exc)}", retryable=True)
+        finally:
+            _end_quietly(actor)
+        video = encode_mp4(frames, env.metadata.get("render_fps", 20)) if frames else None
+        return self._outcome(OK, success, episode_return, length, start, None, video=video)
+
+    def _act(self, actor, obs, env) -> np.ndarray:
+        self._enter("policy")
+        try:
+            action = actor.act(obs)
+        except ray.exceptions.RayActorError:
+            raise  # the policy server died: a farm failure, not the policy's, so it is retried
+        except Exception as exc:
+            raise PolicyFailure(f"policy raised {_describe(exc)}") from None
+        try:
+            return env.unwrapped.validate_action(action)
+        except ValueError as exc:
+            raise PolicyFailure(f"policy action rejected: {exc}") from None
+
+    def _policy(self, task: EpisodeTask, env):
+        if task.policy_kind == RANDOM:
+            return RandomActor(env)
+        if task.policy_kind == EXPERT:
+            return ExpertActor(env, task.env)
+        return ServedActor(self.servers[task.policy], self.slot, env.unwrapped.embodiment.domain)
+
+    def _env(self, env_id: str, config: dict[str, Any]):
+        import envs
+
+        key = env_id + json.dumps(config, sort_keys=True)
+        if key in self._envs:
+            self._envs.move_to_end(key)
+            return self._envs[key]
+        while len(self._envs) >= MAX_CACHED_ENVS:
+            _, old = self._envs.popitem(last=False)
+            old.close()
+        self._envs[key] = envs.make(env_id, **config)
+        return self._envs[key]
+
+    def _drop(self, env_id: str, config: dict[str, Any]) -> None:
+        env = self._envs.pop(env_id + json.dumps(config, sort_keys=True), None)
+        if env is not None:
+            try:
+                env.close()
+            except Exception:  # a broken simulator may fail to close; it is discarded either way
+                pass
+
+    def _enter(self, phase: str) -> None:
+        self._phase, self._since = phase, time.monotonic()
+
+    def _outcome(self, status, success, episode_return, length, start, error, retryable=False, video=None):
+        return EpisodeOutcome(status=status, success=success, episode_return=episode_return, length=length,
+                              wall_time_s=time.perf_counter() - start, worker=self.name, error=error,
+                              retryable=retryable, video_mp4=video)
+
+
+def video_config(task: EpisodeTask) -> dict[str, Any]:
+    """The env config of a recorded episode: as asked, but rendering at least one camera."""
+    config = dict(task.env_config)
+    if not config.get("render_images", True):
+        import envs
+
+        config["render_images"] = True
+        config["cameras"] = [envs.spec(task.env).embodiment.cameras[0]]
+    return config
+
+
+def _describe(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}"[:500]
+
+
+def _end_quietly(actor) -> None:
+    try:
+        actor.end()
+    except Exception:  # ending is bookkeeping for batching; a failure here must not mask the outcome
+        pass
+
+
+def simulator_worker_actor(slot: int, *, env_modules=(), servers=None, render_threads=None, **options):
+    """Start one SimulatorWorker; Ray restarts it after a crash (the scheduler re-runs its episode)."""
+    import cluster
+
+    cls = ray.remote(concurrency_groups={"episodes": 1, "watch": 1})(SimulatorWorker)
+    opts = cluster.actor_options(**options)
+    return cls.options(**opts).remote(slot, tuple(env_modules), servers, render_threads)

@@ -1,0 +1,49 @@
+"""`farm eval`: closed-loop evaluation of checkpoints, experts and a random policy, in parallel."""
+from __future__ import annotations
+
+NAME = "eval"
+HELP = "evaluate policies (checkpoint dirs, expert, random) on envs in parallel; writes records and a report"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--policy", action="append", required=True, metavar="CKPT|expert|random",
+                        help="a checkpoint directory (farm train --out), 'expert' or 'random'; repeatable")
+    parser.add_argument("--env", action="append", default=[], metavar="ID|GLOB", help="env id or glob; repeatable")
+    parser.add_argument("--suite", action="append", default=[], metavar="NAME",
+                        help="a named suite or a simulator name (all its envs); repeatable")
+    parser.add_argument("--episodes", type=int, required=True, help="episodes per (policy, env)")
+    parser.add_argument("--workers", type=int, default=None, help="simulator workers (default: one per CPU)")
+    parser.add_argument("--out", required=True, help="run directory: records.jsonl, report.*, videos/")
+    parser.add_argument("--seed", type=int, default=0, help="episode k uses seed SEED+k, for every policy")
+    parser.add_argument("--videos", type=int, default=0, metavar="K", help="mp4 of the first K episodes per (policy, env)")
+    parser.add_argument("--max-steps", type=int, default=None, help="step limit per episode (default: the task's)")
+    parser.add_argument("--image-size", type=int, default=128, help="camera size for videos and image-less policies")
+    parser.add_argument("--render-images", action="store_true",
+                        help="render every step even for policies that do not use images")
+    parser.add_argument("--retries", type=int, default=2, help="re-runs of an episode whose simulator crashed or hung")
+    parser.add_argument("--step-timeout", type=float, default=60.0, help="seconds one env step may take")
+    parser.add_argument("--render-threads", type=int, default=None, help="llvmpipe threads per worker (CPU rendering)")
+    parser.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray)")
+    parser.add_argument("--no-report", action="store_true", help="do not write/print the report at the end")
+
+
+def run(args) -> int:
+    from evaluation.plan import EvalConfig
+    from evaluation.scheduler import evaluate
+    from evaluation.report import build_report, render_markdown, write_report
+    from evaluation.store import read_records
+
+    config = EvalConfig(
+        policies=args.policy, envs=args.env, suites=args.suite, episodes=args.episodes, out=args.out,
+        workers=args.workers, base_seed=args.seed, videos=args.videos, max_steps=args.max_steps,
+        image_size=args.image_size, render_images=args.render_images, retries=args.retries,
+        step_timeout_s=args.step_timeout, render_threads=args.render_threads, address=args.address,
+    )
+    summary = evaluate(config)
+    print(f"{summary.ran} episodes run, {summary.skipped} already recorded, {summary.planned} planned "
+          f"({summary.episodes_per_s:.2f} episodes/s over {summary.wall_time_s:.1f} s)")
+    if not args.no_report:
+        paths = write_report(args.out)
+        print(render_markdown(build_report(read_records(args.out))))
+        print("report: " + ", ".join(str(p) for p in paths.values()))
+    return 0
