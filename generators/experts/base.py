@@ -73,6 +73,17 @@ def has_expert(env_id: str) -> bool:
     return any(fnmatch.fnmatchcase(env_id, p) for p, _ in _EXPERTS)
 
 
+def expert_factory(env_id: str) -> Callable[..., ExpertPolicy]:
+    """The class (or factory) covering `env_id`, without creating an expert (which may start a simulator)."""
+    _load()
+    for pattern, factory in _EXPERTS:
+        if fnmatch.fnmatchcase(env_id, pattern):
+            return factory
+    raise KeyError(
+        f"no scripted expert covers {env_id!r}; experts exist for {sorted(p for p, _ in _EXPERTS)}"
+    )
+
+
 def expert_for(env_id: str, **kwargs: Any) -> ExpertPolicy:
     """A new expert for `env_id`, or KeyError saying which envs have experts."""
     _load()

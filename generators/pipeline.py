@@ -1,0 +1,238 @@
+"""`farm generate` as a library call: plans -> workers -> episodes as they finish -> sharded datasets.
+
+    plans = recipe.plan_envs(["metaworld/sawyer/reach-v3"], GenerationSettings(episodes=10))
+    summary = generate(plans, out="out/reach", workers=2)
+
+One `EnvGeneration` per env owns that env's DatasetWriter and decides which attempt (seed) runs
+next; `MixtureSource` hands the scheduler work from the first env that still needs some, so envs
+overlap at their boundaries instead of idling the workers. Results are committed in attempt order,
+so the dataset depends only on the seeds: a resumed, re-run or differently-parallel run gives the
+same arrays. Ctrl-C flushes what was committed; the same command then continues from there.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from generators.actors import EpisodeJob, EpisodeOutcome
+from generators.dataset import DatasetWriter
+from generators.recipe import EnvPlan
+
+SHARD_BYTES = 256 * 2**20  # aim for shards of about this size (the driver buffers one per env)
+MAX_EPISODES_PER_SHARD = 100
+ERRORS_BEFORE_ABORT = 3  # an env whose first episodes all raise is broken, not unlucky
+
+
+class GenerationError(RuntimeError):
+    """An env cannot produce episodes (its expert or simulator raises every time)."""
+
+
+def episodes_per_shard(plan: EnvPlan, max_steps: int) -> int:
+    """Shard size in episodes, so that image shards stay near SHARD_BYTES in the driver's buffer."""
+    frame = plan.config["image_size"] ** 2 * 3 * len(plan.cameras)
+    per_episode = max(1, frame * max_steps + 64 * max_steps * 4)
+    return max(1, min(MAX_EPISODES_PER_SHARD, SHARD_BYTES // per_episode))
+
+
+class EnvGeneration:
+    """One env's attempts: which seed runs next, what is in flight, what the writer has committed."""
+
+    def __init__(self, plan: EnvPlan, out: Path, progress_position: int = 0, progress: bool = True):
+        import envs
+
+        spec = envs.spec(plan.env_id)
+        self.plan = plan
+        self.directory = out / spec.dirname
+        max_steps = plan.config["max_episode_steps"] or spec.task.max_episode_steps
+        self.writer = DatasetWriter(
+            self.directory,
+            env_id=plan.env_id,
+            env_config=plan.config,
+            embodiment=spec.embodiment.to_json(),
+            instruction=spec.task.instruction,
+            cameras=plan.cameras,
+            generator=plan.expert,
+            base_seed=plan.seed,
+            target_episodes=plan.episodes,
+            max_attempts=plan.max_attempts,
+            keep_failed=plan.keep_failed,
+            episodes_per_shard=episodes_per_shard(plan, max_steps),
+        )
+        self._next = self.writer.next_attempt
+        self._in_flight: set[int] = set()
+        self._successes_waiting: set[int] = set()  # received, successful, not yet committed
+        self.errors: list[str] = []
+        self.reruns = 0
+        self._started = time.perf_counter()
+        self._attempted_at_start = self.writer.attempted
+        self.progress = _progress_bar(plan, self.writer, progress_position, progress)
+
+    @property
+    def done(self) -> bool:
+        return self.writer.done
+
+    def wants_more(self) -> bool:
+        """True while the kept + expected episodes fall short of the target and attempts remain."""
+        w = self.writer
+        if w.done or self._next >= self.plan.max_attempts:
+            return False
+        waiting = sum(1 for i in self._successes_waiting if i >= w.next_attempt)
+        return w.kept + waiting + len(self._in_flight) < self.plan.episodes
+
+    def next_job(self) -> EpisodeJob:
+        index = self._next
+        self._next += 1
+        self._in_flight.add(index)
+        p = self.plan
+        return EpisodeJob(p.env_id, p.config, self.writer.seed_of(index), p.action_noise, True, (p.env_id, index))
+
+    def commit(self, outcome: EpisodeOutcome) -> None:
+        """Hand one finished attempt to the writer (which commits in attempt order)."""
+        index = outcome.job.tag[1]
+        self._in_flight.discard(index)
+        if outcome.failed_with_error:
+            self._note_error(outcome)
+        if self.writer.done:
+            return  # an attempt started speculatively before the target was met
+        keep = outcome.episode is not None and (outcome.result.success or self.plan.keep_failed)
+        if keep and outcome.result.success:
+            self._successes_waiting.add(index)
+        self.writer.add(index, outcome.episode if keep else None)
+        self._show()
+
+    def note_rerun(self) -> None:
+        self.reruns += 1
+        self.writer.manifest["worker_reruns"] = self.writer.manifest.get("worker_reruns", 0) + 1
+
+    def _note_error(self, outcome: EpisodeOutcome) -> None:
+        self.errors.append(f"seed {outcome.job.seed}: {outcome.result.reason}")
+        if len(self.errors) >= ERRORS_BEFORE_ABORT and self.writer.kept == 0:
+            detail = outcome.expert.get("traceback", "")
+            raise GenerationError(
+                f"{self.plan.env_id}: its first {len(self.errors)} episodes raised, e.g. {self.errors[0]}\n{detail}"
+            )
+
+    def _show(self) -> None:
+        w, bar = self.writer, self.progress
+        if bar is None:
+            return
+        attempted = max(w.attempted, 1)
+        elapsed = max(time.perf_counter() - self._started, 1e-9)
+        rate = (w.attempted - self._attempted_at_start) / elapsed
+        bar.set_postfix_str(f"kept {w.kept}/{w.attempted} attempted, {100.0 * w.kept / attempted:.0f}% ok, "
+                            f"{rate:.2f} ep/s", refresh=False)
+        bar.update(w.kept - bar.n)  # update() honours mininterval; a pipe gets a line every 10 s
+
+    def finish(self) -> dict[str, Any]:
+        manifest = self.writer.finish()
+        self._show()
+        if self.progress is not None:
+            self.progress.refresh()
+            self.progress.close()
+        return manifest
+
+
+def _progress_bar(plan: EnvPlan, writer: DatasetWriter, position: int, enabled: bool):
+    from tqdm import tqdm
+
+    if not enabled:
+        return None
+    return tqdm(total=plan.episodes, initial=writer.kept, desc=plan.env_id, unit="ep", position=position,
+                file=sys.stderr, leave=True, dynamic_ncols=True, mininterval=0.5 if sys.stderr.isatty() else 10.0)
+
+
+class MixtureSource:
+    """JobSource over several envs: work from the first env (in plan order) that still needs some."""
+
+    def __init__(self, generations: list[EnvGeneration], on_commit: Callable[[EnvGeneration], None] | None = None):
+        self.generations = {g.plan.env_id: g for g in generations}
+        self._on_commit = on_commit
+
+    def next_job(self) -> EpisodeJob | None:
+        for g in self.generations.values():
+            if g.wants_more():
+                return g.next_job()
+        return None
+
+    def on_outcome(self, outcome: EpisodeOutcome) -> None:
+        g = self.generations[outcome.job.env_id]
+        g.commit(outcome)
+        if self._on_commit is not None:
+            self._on_commit(g)
+
+    def on_retry(self, job: EpisodeJob, error: str) -> None:
+        self.generations[job.env_id].note_rerun()
+
+
+@dataclass
+class GenerationSummary:
+    """What `generate` produced: per env the final manifest, plus scheduler facts."""
+
+    manifests: dict[str, dict[str, Any]]
+    worker_deaths: int
+    reruns: int
+    seconds: float
+
+    @property
+    def complete(self) -> bool:
+        return all(m["status"] == "complete" for m in self.manifests.values())
+
+
+def generate(
+    plans: list[EnvPlan],
+    out: str | Path,
+    *,
+    workers: int = 2,
+    address: str | None = None,
+    progress: bool = True,
+    in_flight_per_worker: int = 2,
+    on_commit: Callable[[EnvGeneration], None] | None = None,
+    on_pool: Callable[[Any], None] | None = None,
+) -> GenerationSummary:
+    """Generate every plan's dataset under `out` (see the module docstring).
+
+    `on_commit(generation)` runs after each committed result and `on_pool(pool)` once the workers
+    exist (hooks for progress reporting and for tests that interrupt or kill workers mid-run).
+    """
+    from generators.scheduling import WorkerPool, ray_session, run_episodes
+
+    start = time.perf_counter()
+    out = Path(out)
+    generations = [EnvGeneration(p, out, i, progress) for i, p in enumerate(plans)]
+    for g in generations:
+        if g.writer.repaired:
+            print(f"{g.directory}: re-generating {', '.join(g.writer.repaired)} (missing or sha256 mismatch)",
+                  file=sys.stderr)
+    pending = [g for g in generations if not g.done]
+    stats = None
+    try:
+        if pending:
+            with ray_session(address, workers):
+                pool = WorkerPool(min(workers, _attempts_left(pending)), cache_size=2)
+                try:
+                    if on_pool is not None:
+                        on_pool(pool)
+                    stats = run_episodes(pool, MixtureSource(pending, on_commit),
+                                         in_flight_per_worker=in_flight_per_worker)
+                finally:
+                    pool.close()
+    except BaseException:
+        for g in generations:
+            g.writer.flush()  # keep what was committed; the same command resumes after it
+            if g.progress is not None:
+                g.progress.close()
+        raise
+    manifests = {g.plan.env_id: g.finish() for g in generations}
+    return GenerationSummary(
+        manifests=manifests,
+        worker_deaths=stats.worker_deaths if stats else 0,
+        reruns=len(stats.retried) if stats else 0,
+        seconds=time.perf_counter() - start,
+    )
+
+
+def _attempts_left(generations: list[EnvGeneration]) -> int:
+    return max(1, sum(g.plan.max_attempts - g.writer.next_attempt for g in generations))
