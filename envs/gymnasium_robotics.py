@@ -263,6 +263,10 @@ class FetchEnv(GymnasiumRoboticsEnv):
             raise ValueError(f"{self.env_spec.id} has no object")
         return self.data.site_xpos[self._object].copy()
 
+    def finger_width(self) -> float:
+        """Distance between the fingers (both finger joints' opening), metres."""
+        return float(self.data.qpos[self._qpos_idx[-2:]].sum())
+
     def goal_position(self) -> np.ndarray:
         return np.asarray(self.sim_env.goal, dtype=np.float64).copy()
 
