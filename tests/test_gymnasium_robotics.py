@@ -1,0 +1,125 @@
+"""Gymnasium-Robotics family: Fetch and Adroit envs on the real simulator, Fetch experts."""
+import numpy as np
+import pytest
+
+import envs
+from generators.experts import expert_for, has_expert, rollout
+
+pytest.importorskip("gymnasium_robotics")
+
+FAMILY = [s.id for s in envs.all_specs() if s.sim == "gymnasium"]
+
+
+def test_family_registers_fetch_and_adroit_tasks():
+    assert set(FAMILY) >= {f"gymnasium/fetch/{t}" for t in ("reach", "push", "pick-and-place", "slide")}
+    assert set(FAMILY) >= {f"gymnasium/adroit/{t}" for t in ("door", "hammer", "pen", "relocate")}
+    assert envs.spec("gymnasium/adroit/door").embodiment.robot_model == "adroit"
+    assert envs.spec("gymnasium/fetch/push").embodiment.action_space_kind == "ee_delta_pos+gripper"
+
+
+@pytest.mark.parametrize("env_id", FAMILY)
+def test_env_passes_check(env_id):
+    assert envs.check(envs.make(env_id, image_size=32), steps=3)[-1] == "close_releases_renderer"
+
+
+@pytest.mark.parametrize("env_id", ["gymnasium/fetch/pick-and-place", "gymnasium/adroit/hammer"])
+def test_restored_state_steps_exactly_like_the_original(env_id):
+    env = envs.make(env_id, render_images=False)
+    base = env.unwrapped
+    env.reset(seed=11)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (8,) + env.action_space.shape).astype(np.float32)
+    for a in actions[:4]:
+        env.step(a)
+    saved = base.get_sim_state()
+    original = [env.step(a)[0]["state"] for a in actions[4:]]
+    env.reset(seed=12)
+    base.set_sim_state(saved)
+    replayed = [env.step(a)[0]["state"] for a in actions[4:]]
+    np.testing.assert_array_equal(np.stack(original), np.stack(replayed))
+    env.close()
+
+
+def test_seed_fixes_object_and_goal():
+    env = envs.make("gymnasium/fetch/push", render_images=False)
+    base = env.unwrapped
+
+    def scene(seed):
+        env.reset(seed=seed)
+        return np.concatenate([base.object_position(), base.goal_position()])
+
+    np.testing.assert_array_equal(scene(5), scene(5))
+    assert not np.allclose(scene(5), scene(6))
+    env.close()
+
+
+def test_adroit_joints_a_task_lacks_are_zero_and_ignored():
+    env = envs.make("gymnasium/adroit/pen", render_images=False)  # pen's hand has no arm
+    names = env.unwrapped.embodiment.state_names
+    arm = [names.index(f"{j}_pos") for j in ("ARTx", "ARTy", "ARTz", "ARRx", "ARRy", "ARRz")]
+    action = np.zeros(env.action_space.shape, np.float32)
+    env.reset(seed=0)
+    a = env.step(action)[0]["state"]
+    action[:6] = 1.0  # the arm's six targets
+    env.reset(seed=0)
+    b = env.step(action)[0]["state"]
+    assert np.all(a[arm] == 0.0)
+    np.testing.assert_array_equal(a, b)
+    env.close()
+
+
+def test_adroit_action_drives_the_named_joint():
+    env = envs.make("gymnasium/adroit/door", render_images=False)
+    names = env.unwrapped.embodiment.action_names
+    slot = names.index("ARTz_target")
+    state_slot = env.unwrapped.embodiment.state_names.index("ARTz_pos")
+    action = np.zeros(env.action_space.shape, np.float32)
+    env.reset(seed=0)
+    for _ in range(5):
+        low = env.step(action)[0]["state"][state_slot]
+    action[slot] = 1.0
+    env.reset(seed=0)
+    for _ in range(5):
+        high = env.step(action)[0]["state"][state_slot]
+    assert high > low + 0.01
+    env.close()
+
+
+def test_bad_reward_type_names_the_env_and_the_choices():
+    with pytest.raises(ValueError, match=r"gymnasium/fetch/reach: reward_type must be 'sparse', 'dense'"):
+        envs.make("gymnasium/fetch/reach", reward_type="dens")
+
+
+def test_adroit_has_no_expert():
+    assert not has_expert("gymnasium/adroit/door")
+
+
+@pytest.mark.parametrize("task", ["reach", "push", "pick-and-place"])
+def test_fetch_expert_succeeds(task):
+    env_id = f"gymnasium/fetch/{task}"
+    env = envs.make(env_id, render_images=False)
+    expert = expert_for(env_id)
+    for seed in (0, 1):
+        _, result = rollout(env, expert, seed, record=False)
+        assert result.success, f"{env_id} expert failed on seed {seed} after {result.steps} steps"
+    env.close()
+
+
+def test_fetch_slide_expert_succeeds_on_some_seeds():
+    # The slide expert lands about half of its strikes (docs/expert-success/gymnasium.json).
+    env = envs.make("gymnasium/fetch/slide", render_images=False)
+    expert = expert_for("gymnasium/fetch/slide")
+    wins = sum(rollout(env, expert, seed, record=False)[1].success for seed in range(6))
+    assert wins >= 2, f"slide expert succeeded on {wins}/6 seeds"
+    env.close()
+
+
+def test_recorded_fetch_episode_has_images_and_replayable_states():
+    env = envs.make("gymnasium/fetch/reach", image_size=32)
+    episode, result = rollout(env, expert_for("gymnasium/fetch/reach"), 3)
+    assert result.success and episode.images["front"].shape == (result.steps, 32, 32, 3)
+    base = env.unwrapped
+    base.set_sim_state(episode.sim_states[-1])
+    np.testing.assert_allclose(base._get_state(), episode.states[-1], atol=1e-6)
+    np.testing.assert_array_equal(base._render_camera("front"), episode.images["front"][-1])
+    env.close()
