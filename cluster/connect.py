@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 from typing import Any
 
 # Environment every Ray worker gets: headless rendering, one BLAS/torch thread per worker process
@@ -57,11 +58,14 @@ def connect(address: str | None = None, num_cpus: int | None = None, **init_kwar
         "include_dashboard": False,
     }
     if address:
+        check_reachable(address)
         kwargs["address"] = address
         if num_cpus is not None:
             raise ValueError("num_cpus applies to a local Ray only; a cluster's resources are its own")
     else:
         kwargs["num_cpus"] = num_cpus if num_cpus is not None else os.cpu_count()
+        # The embedded instance serves this machine only: keep its traffic on loopback.
+        kwargs["_node_ip_address"] = "127.0.0.1"
         _started_here = True
     kwargs.update(init_kwargs)
     try:
@@ -72,6 +76,23 @@ def connect(address: str | None = None, num_cpus: int | None = None, **init_kwar
             "or omit --address to use a local Ray"
         ) from None
     return ray.get_runtime_context()
+
+
+def check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Fail fast (instead of Ray's minutes of retries) when `host:port` does not accept connections."""
+    if address == "auto":
+        return
+    hostport = address.split("://", 1)[-1]
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"Ray address {address!r} must look like HOST:PORT (e.g. 10.0.0.5:6379) or ray://HOST:10001")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ConnectionError(
+            f"cannot reach a Ray cluster at {address!r} ({exc}); start one with `ray start --head` "
+            "on that machine, or omit --address to use a local Ray"
+        ) from None
 
 
 def shutdown() -> None:

@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args._run(args) or 0)
-    except (KeyError, ValueError, FileNotFoundError, FileExistsError, ImportError) as exc:
+    except (KeyError, ValueError, FileNotFoundError, FileExistsError, ImportError, ConnectionError) as exc:
         # User errors: one clear line, no traceback.
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
         print(f"farm {args.command}: error: {message}", file=sys.stderr)

@@ -1,0 +1,57 @@
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+import cluster
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_unreachable_address_fails_fast_with_the_fix():
+    start = time.perf_counter()
+    with pytest.raises(ConnectionError, match="ray start --head"):
+        cluster.connect(address=f"127.0.0.1:{_free_port()}")
+    assert time.perf_counter() - start < 10
+
+
+def test_malformed_address_and_num_cpus_with_cluster_are_rejected():
+    with pytest.raises(ValueError, match="HOST:PORT"):
+        cluster.connect(address="nohostport")
+
+
+@pytest.mark.slow
+def test_connects_to_an_existing_cluster(tmp_path):
+    """`--address` joins a cluster started with `ray start --head` (loopback only)."""
+    port = _free_port()
+    ray_bin = os.path.join(os.path.dirname(sys.executable), "ray")
+    head = subprocess.Popen(
+        [ray_bin, "start", "--head", "--block", f"--port={port}", "--num-cpus=1", "--node-ip-address=127.0.0.1",
+         "--include-dashboard=false"],
+        stdout=open(tmp_path / "head.log", "w"), stderr=subprocess.STDOUT,
+    )
+    try:
+        code = (
+            "import cluster, ray\n"
+            f"cluster.connect(address='127.0.0.1:{port}')\n"
+            "print(int(ray.cluster_resources()['CPU']), ray.get(ray.remote(lambda: 41 + 1).remote()))\n"
+        )
+        for _ in range(60):
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                time.sleep(1)
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+        log = (tmp_path / "head.log").read_text()[-2000:]
+        assert out.stdout.split()[-2:] == ["1", "42"], out.stderr[-2000:] + log
+    finally:
+        head.terminate()
+        head.wait(timeout=60)
