@@ -1,0 +1,38 @@
+"""Registry-wide invariants: coverage of the five families, and every spec well-formed.
+
+Each family's own test file runs `envs.check` over every one of its envs with real simulators.
+"""
+import json
+
+import pytest
+
+import envs
+
+FAMILIES = {"metaworld", "robosuite", "pybullet", "maniskill", "gymnasium"}
+
+
+def _specs():
+    return [s for s in envs.all_specs() if s.sim in FAMILIES]
+
+
+def test_five_families_many_embodiments_all_available_here():
+    specs = _specs()
+    assert {s.sim for s in specs} == FAMILIES
+    assert len(specs) >= 80
+    assert len({s.embodiment.name for s in specs}) >= 12
+    assert len({s.embodiment.robot_model for s in specs}) >= 8
+    unavailable = [s.unavailable_reason() for s in specs if not s.available]
+    assert not unavailable, unavailable[:3]
+
+
+@pytest.mark.parametrize("env_id", [s.id for s in _specs()])
+def test_spec_is_well_formed(env_id):
+    s = envs.spec(env_id)
+    assert s.id.count("/") == 2 and s.dirname.count("__") == 2
+    assert s.task.instruction and s.task.max_episode_steps > 0
+    assert s.embodiment.cameras, "every embodiment needs at least one camera"
+    json.dumps(s.to_json())
+    json.dumps(s.embodiment.to_json())
+    # One embodiment = one state/action definition, whichever task registered it.
+    same = [o for o in _specs() if o.embodiment.name == s.embodiment.name]
+    assert all(o.embodiment == s.embodiment for o in same)
