@@ -1,0 +1,275 @@
+"""Waypoint experts for the robosuite family, driving robosuite's OSC_POSE delta controller.
+
+robosuite ships no scripted experts; these are the project's. Each task is a list of phases
+(approach, descend, grasp, lift, carry, place, release, door-open), each a live end-effector target
+recomputed every step from privileged object poses, so a phase follows an object that moves.
+Per-arm differences are measured from the simulator at reset instead of tabulated: where the finger
+pads sit relative to the end-effector site, which eef axis the fingers close along, and how fast the
+gripper closes (Jaco's fingers are ~20x slower than the parallel grippers).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from generators.experts.base import ExpertPolicy, register_expert
+
+POS_SCALE = 0.05  # m per unit action: robosuite's OSC_POSE output_max for position
+ROT_SCALE = 0.5  # rad per unit action: its output_max for orientation
+DOWN = np.array([0.0, 0.0, -1.0])
+OPEN, CLOSE = -1.0, 1.0
+
+
+@dataclass
+class Phase:
+    """Drive the eef site to `target()` (world) with the gripper command held at `gripper`."""
+
+    name: str
+    target: Callable[[], np.ndarray]
+    gripper: float
+    tol: float = 0.01  # m; the phase ends when the eef is this close (and aligned)
+    max_steps: int = 80  # then the phase ends anyway, so a stuck phase cannot eat the episode
+    settle_gripper: bool = False  # end when the fingers stop moving instead of on reaching
+    min_steps: int = 0
+
+
+class ArmGeometry:
+    """What differs between arms, measured from the live simulator after reset."""
+
+    def __init__(self, env) -> None:
+        self.env = env
+        self.sim = env.rs.sim
+        self.site = env._eef_site
+        self.base_rot = np.asarray(env.robot.base_ori).reshape(3, 3)
+        geoms = env.gripper.important_geoms
+        self._pads = [
+            [self.sim.model.geom_name2id(n) for n in geoms[side]] for side in ("left_fingerpad", "right_fingerpad")
+        ]
+        rot = self.rot()
+        left, right = self.pad_positions()
+        self.pad_offset = rot.T @ ((left + right) / 2 - self.pos())  # pad centre in the eef frame
+        axis = rot.T @ (left - right)
+        axis[2] = 0.0  # the closing axis lies in the eef's x-y plane (Jaco's is ~1 degree off)
+        self.closing_axis = axis / np.linalg.norm(axis)
+
+    def pos(self) -> np.ndarray:
+        return self.sim.data.site_xpos[self.site].copy()
+
+    def rot(self) -> np.ndarray:
+        return self.sim.data.site_xmat[self.site].reshape(3, 3).copy()
+
+    def pad_positions(self) -> tuple[np.ndarray, np.ndarray]:
+        return tuple(np.mean([self.sim.data.geom_xpos[g] for g in ids], axis=0) for ids in self._pads)
+
+    def closing_direction(self) -> np.ndarray:
+        """The world direction the fingers close along, now."""
+        return self.rot() @ self.closing_axis
+
+    def top_down_rotation(self, closing_world: np.ndarray) -> np.ndarray:
+        """eef rotation pointing straight down with the fingers closing along `closing_world`."""
+        d = np.array([closing_world[0], closing_world[1], 0.0])
+        d /= np.linalg.norm(d)
+        ez = np.array([0.0, 0.0, 1.0])
+        eef_frame = np.column_stack([self.closing_axis, np.cross(ez, self.closing_axis), ez])
+        world_frame = np.column_stack([d, np.cross(DOWN, d), DOWN])
+        return world_frame @ eef_frame.T
+
+    def site_target_for_pads(self, pad_point: np.ndarray, rot: np.ndarray) -> np.ndarray:
+        """Where the eef site must go for the finger-pad centre to be at `pad_point`."""
+        return pad_point - rot @ self.pad_offset
+
+
+def yaw_aligned_axis(current: np.ndarray, object_rot: np.ndarray) -> np.ndarray:
+    """Of a box's four horizontal face normals, the one closest to the current closing direction."""
+    candidates = [object_rot[:, 0], -object_rot[:, 0], object_rot[:, 1], -object_rot[:, 1]]
+    flat = [np.array([c[0], c[1], 0.0]) for c in candidates]
+    return max(flat, key=lambda c: float(np.dot(c, current)) / (np.linalg.norm(c) + 1e-9))
+
+
+class RobosuiteWaypointExpert(ExpertPolicy):
+    """Phase-by-phase OSC waypoints for one robosuite task; subclasses list the phases."""
+
+    name = "robosuite-waypoint-osc"
+    version = "1"
+    pos_gain = 1.5
+    rot_gain = 1.0
+    # Integral action removes the steady offset some arms hold against an OSC goal (Sawyer: ~2 cm).
+    pos_integral_gain = 0.3
+    # Tilt (roll/pitch) is corrected more gently than yaw: Sawyer's first joint rubs its pedestal
+    # (a contact in robosuite's model), and a hard orientation hold then costs centimetres of reach.
+    tilt_weight = 0.3
+    integral_limit = 0.8
+
+    def __init__(self, env_id: str) -> None:
+        self.env_id = env_id
+        self.phases: list[Phase] = []
+
+    def reset(self, env, seed: int) -> None:
+        self.env = env.unwrapped
+        self.arm = ArmGeometry(self.env)
+        self.grasp_rot = self.arm.rot()
+        # Fingers barely move in the first steps of a slow gripper; don't mistake that for settled.
+        self.close_min_steps = max(6, int(0.4 / self.env.gripper.speed))
+        self.phases = self.build_phases()
+        self.index = 0
+        self.steps_in_phase = 0
+        self._last_fingers = None
+        self._still = 0
+        self._integral = np.zeros(3)
+
+    def build_phases(self) -> list[Phase]:
+        raise NotImplementedError
+
+    @property
+    def phase(self) -> str:
+        return self.phases[min(self.index, len(self.phases) - 1)].name
+
+    def act(self, obs, env) -> np.ndarray:
+        phase = self.phases[min(self.index, len(self.phases) - 1)]
+        target = phase.target()
+        action = self.action_towards(target, self.grasp_rot, phase.gripper)
+        self.steps_in_phase += 1
+        if self.index < len(self.phases) - 1 and self.phase_done(phase, target):
+            self.index += 1
+            self.steps_in_phase = 0
+            self._still = 0
+            self._integral[:] = 0.0
+        return action
+
+    def action_towards(self, target: np.ndarray, rot: np.ndarray, gripper: float) -> np.ndarray:
+        """OSC delta action moving the eef site toward `target` with orientation `rot`."""
+        from scipy.spatial.transform import Rotation
+
+        base_t = self.arm.base_rot.T
+        error = base_t @ (target - self.arm.pos()) / POS_SCALE
+        self._integral = np.clip(self._integral + self.pos_integral_gain * error, -self.integral_limit,
+                                 self.integral_limit)
+        d_pos = error * self.pos_gain + self._integral
+        rot_error = Rotation.from_matrix(rot @ self.arm.rot().T).as_rotvec() * [self.tilt_weight, self.tilt_weight, 1.0]
+        d_rot = base_t @ rot_error / ROT_SCALE * self.rot_gain
+        return np.clip(np.concatenate([d_pos, d_rot, [gripper]]), -1.0, 1.0).astype(np.float32)
+
+    def phase_done(self, phase: Phase, target: np.ndarray) -> bool:
+        if self.steps_in_phase >= phase.max_steps:
+            return True
+        if self.steps_in_phase < phase.min_steps:
+            return False
+        if phase.settle_gripper:
+            return self._fingers_settled()
+        return bool(np.linalg.norm(target - self.arm.pos()) < phase.tol)
+
+    def _fingers_settled(self) -> bool:
+        fingers = self.env.rs.sim.data.qpos[self.env._gripper_qpos].copy()
+        moved = np.inf if self._last_fingers is None else np.abs(fingers - self._last_fingers).max()
+        self._last_fingers = fingers
+        self._still = self._still + 1 if moved < 5e-4 else 0
+        return self._still >= 3
+
+    # ---- shared phase builders -----------------------------------------------------------------
+    def body_pos(self, body_id: int) -> np.ndarray:
+        return self.env.rs.sim.data.body_xpos[body_id].copy()
+
+    def body_rot(self, body_id: int) -> np.ndarray:
+        return self.env.rs.sim.data.body_xmat[body_id].reshape(3, 3).copy()
+
+    def grasp_phases(self, body_id: int, pad_dz: float, hover: float = 0.08, lift: float = 0.12) -> list[Phase]:
+        """Approach from above, descend, close, lift: the pick every task starts with."""
+
+        def at(dz):
+            def target():
+                return self.arm.site_target_for_pads(self.body_pos(body_id) + [0, 0, pad_dz + dz], self.grasp_rot)
+
+            return target
+
+        lifted = {}
+
+        def lift_target():
+            if "pos" not in lifted:
+                lifted["pos"] = self.arm.pos() + [0, 0, lift]
+            return lifted["pos"]
+
+        return [
+            Phase("approach", at(hover), OPEN, tol=0.015),
+            Phase("descend", at(0.0), OPEN, tol=0.006, max_steps=50),
+            Phase("grasp", at(0.0), CLOSE, settle_gripper=True, min_steps=self.close_min_steps, max_steps=90),
+            Phase("lift", lift_target, CLOSE, tol=0.02, max_steps=50),
+        ]
+
+    def grasp_rotation_for_box(self, body_id: int) -> np.ndarray:
+        axis = yaw_aligned_axis(self.arm.closing_direction(), self.body_rot(body_id))
+        return self.arm.top_down_rotation(axis)
+
+
+@register_expert("robosuite/*/Lift")
+class LiftExpert(RobosuiteWaypointExpert):
+    """Grasp the cube across two faces and lift it."""
+
+    def build_phases(self) -> list[Phase]:
+        cube = self.env.rs.cube_body_id
+        self.grasp_rot = self.grasp_rotation_for_box(cube)
+        return self.grasp_phases(cube, pad_dz=0.0, lift=0.15)
+
+
+@register_expert("robosuite/*/Stack")
+class StackExpert(RobosuiteWaypointExpert):
+    """Pick cube A, carry it above cube B, lower until it rests there, let go and rise."""
+
+    def build_phases(self) -> list[Phase]:
+        rs = self.env.rs
+        a, b = rs.cubeA_body_id, rs.cubeB_body_id
+        self.grasp_rot = self.grasp_rotation_for_box(a)
+        rest_height = rs.cubeA.size[2] + rs.cubeB.size[2]
+
+        def over_b(dz):
+            def target():
+                # Move the held cube, not the hand: offset the eef by where cube A sits in it.
+                return self.arm.pos() + self.body_pos(b) + [0, 0, rest_height + dz] - self.body_pos(a)
+
+            return target
+
+        return self.grasp_phases(a, pad_dz=0.0, lift=0.1) + [
+            Phase("carry", over_b(0.05), CLOSE, tol=0.01, max_steps=80),
+            Phase("place", over_b(0.003), CLOSE, tol=0.005, max_steps=40),
+            Phase("release", over_b(0.003), OPEN, settle_gripper=True, min_steps=4, max_steps=60),
+            self.retreat_phase(),
+        ]
+
+    def retreat_phase(self) -> Phase:
+        up = {}
+
+        def target():
+            if "pos" not in up:
+                up["pos"] = self.arm.pos() + [0, 0, 0.1]
+            return up["pos"]
+
+        return Phase("retreat", target, OPEN, tol=0.01, max_steps=60)
+
+
+@register_expert("robosuite/*/PickPlaceCan")
+class PickPlaceCanExpert(StackExpert):
+    """Pick the can from the left bin, carry it high over the bin wall, drop it in the right bin."""
+
+    carry_height = 1.05  # m (world z) clears the bins' walls with the can hanging below the fingers
+
+    def build_phases(self) -> list[Phase]:
+        rs = self.env.rs
+        can = rs.obj_body_id["Can"]
+        goal = np.asarray(rs.target_bin_placements[rs.object_to_id["can"]], dtype=float)
+        # A cylinder: keep the current yaw, only straighten the hand to point down.
+        self.grasp_rot = self.arm.top_down_rotation(self.arm.closing_direction())
+
+        def over_goal(z):
+            def target():
+                offset = self.arm.pos() - self.body_pos(can)
+                return np.array([goal[0], goal[1], z]) + [offset[0], offset[1], 0.0]
+
+            return target
+
+        return self.grasp_phases(can, pad_dz=0.01, lift=0.2) + [
+            Phase("carry", over_goal(self.carry_height), CLOSE, tol=0.02, max_steps=100),
+            Phase("lower", over_goal(goal[2] + 0.15), CLOSE, tol=0.015, max_steps=60),
+            Phase("release", over_goal(goal[2] + 0.15), OPEN, settle_gripper=True, min_steps=4, max_steps=60),
+            self.retreat_phase(),
+        ]
