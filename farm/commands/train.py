@@ -1,0 +1,56 @@
+"""`farm train`: pre-train HPT on farm datasets, or transfer a pre-trained trunk to new embodiments."""
+from __future__ import annotations
+
+import json
+
+NAME = "train"
+HELP = "train an HPT policy on one or more farm datasets (pre-training, transfer, resume)"
+
+
+def add_arguments(parser) -> None:
+    from hpt.config import HEADS, TRUNK_SIZES
+
+    p = parser
+    p.add_argument("--data", action="append", required=True, metavar="DIR",
+                   help="dataset directory (repeat for several; one stem and head per embodiment)")
+    p.add_argument("--out", required=True, metavar="CKPT", help="checkpoint directory to write")
+    p.add_argument("--model", default="small", choices=list(TRUNK_SIZES), help="trunk size (default small)")
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--weight-decay", type=float, default=1e-4)
+    p.add_argument("--warmup-steps", type=int, default=None, help="default: 10%% of --steps, at most 1000")
+    p.add_argument("--grad-clip", type=float, default=1.0, help="max gradient norm; 0 disables clipping")
+    p.add_argument("--val-every", type=int, default=200, help="validation loss on held-out episodes every N steps")
+    p.add_argument("--save-every", type=int, default=1000)
+    p.add_argument("--init", metavar="CKPT", help="pre-trained checkpoint: ours, or official (trunk.pth + config.yaml)")
+    p.add_argument("--freeze-trunk", action="store_true", help="train only stems and heads (needs --init)")
+    p.add_argument("--no-trunk", action="store_true", help="baseline: stem -> head, no trunk")
+    p.add_argument("--head", default="mlp", choices=list(HEADS))
+    p.add_argument("--encoder", default="resnet18", help="vision encoder: resnet18 (frozen, ImageNet), cnn, none")
+    p.add_argument("--encoder-weights", metavar="FILE", help="resnet18-f37072fd.pth when not in the torch hub cache")
+    p.add_argument("--pooling", default="mean", choices=["mean", "action_token"])
+    p.add_argument("--obs-horizon", type=int, default=2, help="observation history T")
+    p.add_argument("--action-horizon", type=int, default=8, help="predicted action chunk H")
+    p.add_argument("--num-blocks", type=int, default=None, help="override the trunk depth (tiny models)")
+    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: cuda when present)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 is fastest on a busy machine)")
+    p.add_argument("--resume", action="store_true", help="continue --out from its train_state.pt")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    from hpt.train import TrainConfig, train
+
+    cfg = TrainConfig(
+        data=args.data, out=args.out, model=args.model, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+        weight_decay=args.weight_decay, warmup_steps=args.warmup_steps, grad_clip=args.grad_clip or None,
+        val_every=args.val_every, save_every=args.save_every, seed=args.seed, device=args.device, init=args.init,
+        freeze_trunk=args.freeze_trunk, no_trunk=args.no_trunk, head=args.head, encoder=args.encoder,
+        encoder_weights=args.encoder_weights, pooling=args.pooling, observation_horizon=args.obs_horizon,
+        action_horizon=args.action_horizon, num_blocks=args.num_blocks, resume=args.resume,
+        progress=not args.no_progress, threads=args.threads,
+    )
+    print(json.dumps(train(cfg)))
+    return 0

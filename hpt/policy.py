@@ -1,0 +1,189 @@
+"""`hpt.Policy`: the whole HPT model (stems, trunk, heads, normalisers, vision encoder) and its
+batched closed-loop interface (`reset`, `act`)."""
+from __future__ import annotations
+
+import os
+from typing import Any, Iterable
+
+import numpy as np
+import torch
+from torch import nn
+
+from hpt.config import EmbodimentConfig, ModelConfig
+from hpt.encoders import build_encoder
+from hpt.heads import build_head
+from hpt.normalizer import Normalizer
+from hpt.posenc import sinusoid_table
+from hpt.rollout import Rollouts, act
+from hpt.stems import INIT_SCALE, Stem
+from hpt.trunk import Trunk
+
+
+def init_weights(m: nn.Module) -> None:
+    """The official `_init_weights`: xavier-uniform Linear weights, zero biases, unit LayerNorms."""
+    if isinstance(m, nn.Linear):
+        nn.init.xavier_uniform_(m.weight)
+        if m.bias is not None:
+            nn.init.zeros_(m.bias)
+    elif isinstance(m, nn.LayerNorm):
+        nn.init.ones_(m.weight)
+        nn.init.zeros_(m.bias)
+
+
+def domain_name(embodiment: str) -> str:
+    """Accepts a domain (`<sim>_<robot>`) or an embodiment name (`<sim>/<robot>`)."""
+    return embodiment.replace("/", "_")
+
+
+class Policy(nn.Module):
+    """One trunk shared by every embodiment; one stem per (embodiment, modality) and one head per embodiment."""
+
+    def __init__(self, config: ModelConfig, normalizers: dict[str, dict[str, Normalizer]] | None = None,
+                 encoder_weights: str | None = None, pretrained_encoder: bool = True, encoder: nn.Module | None = None):
+        super().__init__()
+        self.config = config
+        c = config
+        self.trunk = nn.ModuleDict({"trunk": Trunk(c.embed_dim, 0 if c.no_trunk else c.num_blocks, c.num_heads,
+                                                   c.drop_path)})
+        self.trunk.apply(init_weights)
+        self.stems = nn.ModuleDict()
+        self.heads = nn.ModuleDict()
+        self.action_tokens = nn.ParameterDict()
+        self.encoders = nn.ModuleDict()
+        if encoder is None:
+            encoder = build_encoder(c.encoder, weights=encoder_weights, pretrained=pretrained_encoder)
+        if encoder is not None:
+            self.encoders["image"] = encoder
+        self.normalizers: dict[str, dict[str, Normalizer]] = {}
+        embodiments, c.embodiments = dict(c.embodiments), {}
+        for domain, emb in embodiments.items():
+            self.add_embodiment(domain, emb, (normalizers or {}).get(domain))
+        self.execute_steps = max(1, c.action_horizon // 2)
+        self.temporal_ensemble = False
+        self.rollouts = Rollouts()
+
+    # ---- building ----------------------------------------------------------------------------
+    def add_embodiment(self, domain: str, emb: EmbodimentConfig, normalizers: dict[str, Normalizer] | None = None):
+        """New stem(s), head and normalisers for `domain`, freshly initialised."""
+        c = self.config
+        if domain in c.embodiments:
+            raise ValueError(f"embodiment {domain!r} already exists in this policy")
+        stem_args = dict(embed_dim=c.embed_dim, widths=c.stem_widths, num_tokens=c.stem_tokens,
+                         heads=c.crossattn_heads, dim_head=c.crossattn_dim_head, dropout=c.crossattn_dropout)
+        new = [Stem(emb.state_dim, **stem_args)]
+        self.stems[f"{domain}_state"] = new[0]
+        if emb.cameras and "image" in self.encoders:
+            new.append(Stem(self.encoders["image"].feature_dim, **stem_args))
+            self.stems[f"{domain}_image"] = new[-1]
+        self.heads[domain] = build_head(c.head, c.embed_dim, emb.action_dim, c.action_horizon, c)
+        new.append(self.heads[domain])
+        for m in new:
+            m.apply(init_weights)
+        if c.pooling == "action_token":
+            self.action_tokens[domain] = nn.Parameter(torch.randn(1, c.action_horizon, c.embed_dim) * INIT_SCALE)
+        c.embodiments[domain] = emb
+        self.normalizers[domain] = normalizers or {
+            "state": Normalizer(np.ones(emb.state_dim, np.float32), np.zeros(emb.state_dim, np.float32), {}),
+            "action": Normalizer(np.ones(emb.action_dim, np.float32), np.zeros(emb.action_dim, np.float32), {}),
+        }
+
+    @property
+    def embodiments(self) -> dict[str, dict[str, Any]]:
+        """{domain: {"state_dim", "action_dim", "cameras", "image_size"}}."""
+        return {
+            d: {"state_dim": e.state_dim, "action_dim": e.action_dim, "cameras": list(e.cameras) if self.uses_images else [],
+                "image_size": e.image_size if self.uses_images else 0}
+            for d, e in self.config.embodiments.items()
+        }
+
+    @property
+    def uses_images(self) -> bool:
+        return "image" in self.encoders
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.parameters()).device
+
+    def freeze_trunk(self, frozen: bool = True) -> None:
+        self.trunk.requires_grad_(not frozen)
+
+    # ---- model ---------------------------------------------------------------------------------
+    def encode_images(self, images: torch.Tensor) -> torch.Tensor:
+        """uint8 (..., H, W, 3) -> features (..., L, C); frozen encoders run without gradients."""
+        enc = self.encoders["image"]
+        lead = images.shape[:-3]
+        flat = images.reshape(-1, *images.shape[-3:])
+        if enc.frozen:
+            with torch.no_grad():
+                feats = enc(flat)
+        else:
+            feats = enc(flat)
+        return feats.reshape(*lead, *feats.shape[1:])
+
+    def _history(self, x: torch.Tensor) -> torch.Tensor:
+        """Random observation-history masking during training: keep the last h of T steps, h ~ U{1..T}."""
+        t = x.shape[1]
+        if self.training and self.config.random_horizon_masking and t > 1:
+            h = int(np.random.randint(1, t + 1))
+            return x[:, t - h:]
+        return x
+
+    def forward_features(self, domain: str, state: torch.Tensor, images: torch.Tensor | None = None,
+                         reference: bool = False) -> torch.Tensor:
+        """(B, T, state_dim) raw states [+ (B, T, V, H, W, 3) uint8 images or (B, T, V, L, C) features] -> (B, K, D)."""
+        tokens = []
+        image_stem = self.stems[f"{domain}_image"] if f"{domain}_image" in self.stems else None
+        if image_stem is not None:
+            if images is None:
+                raise ValueError(f"embodiment {domain!r} needs images from cameras {self.config.embodiments[domain].cameras}")
+            feats = self.encode_images(images) if images.dtype == torch.uint8 else images
+            tokens.append(image_stem(self._history(feats), reference=reference))
+        s = self.normalizers[domain]["state"].normalize(state) if self.config.normalize_state else state
+        tokens.append(self.stems[f"{domain}_state"](self._history(s)[:, :, None], reference=reference))
+        x = torch.cat(tokens, dim=1)
+        if self.config.pooling == "action_token":
+            x = torch.cat([x, self.action_tokens[domain].expand(len(x), -1, -1)], dim=1)
+        x = x + sinusoid_table(x.shape[1], x.shape[2], like=x)
+        x = self.trunk["trunk"](x, reference=reference)
+        if self.config.head == "transformer":
+            return x
+        if self.config.pooling == "action_token":
+            return x[:, -self.config.action_horizon:]
+        return x.mean(dim=1, keepdim=True)
+
+    def compute_loss(self, domain: str, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Training loss on one single-embodiment batch {"state", "action" (B, H, A) raw, ["images"]}."""
+        features = self.forward_features(domain, batch["state"], batch.get("images"))
+        target = self.normalizers[domain]["action"].normalize(batch["action"])
+        return self.heads[domain].loss(features, target)
+
+    def predict(self, domain: str, state: torch.Tensor, images: torch.Tensor | None = None,
+                reference: bool = False) -> torch.Tensor:
+        """Action chunks (B, H, A) in the embodiment's native units."""
+        chunk = self.heads[domain](self.forward_features(domain, state, images, reference=reference))
+        return self.normalizers[domain]["action"].unnormalize(chunk)
+
+    # ---- closed loop ---------------------------------------------------------------------------
+    def reset(self, slots: Iterable[int] | None = None) -> None:
+        """Forget observation history and pending action chunks of `slots` (every slot if None)."""
+        self.rollouts.reset(slots)
+
+    @torch.inference_mode()
+    def act(self, obs: dict[str, Any], embodiment: str, slots: Iterable[int] | None = None) -> np.ndarray:
+        """One action per environment: obs {"state": (B, S), "images": {camera: (B, H, W, 3) uint8}} ->
+        (B, action_dim) float32 in native units. `slots` name the env of each row (default range(B))."""
+        return act(self, obs, embodiment, slots)
+
+    # ---- files ---------------------------------------------------------------------------------
+    def save(self, directory: str | os.PathLike, train_state: dict | None = None) -> None:
+        """Write config.json, model.safetensors, normalizers.json (and train_state.pt) to `directory`."""
+        from hpt.checkpoint import save_checkpoint
+
+        save_checkpoint(self, directory, train_state)
+
+    @classmethod
+    def load(cls, directory: str | os.PathLike, device: str | torch.device | None = None, **options) -> "Policy":
+        """A policy from a checkpoint directory, in eval mode on `device` (CUDA when present if None)."""
+        from hpt.checkpoint import load_checkpoint
+
+        return load_checkpoint(directory, device, **options)
