@@ -250,6 +250,16 @@ class FetchEnv(GymnasiumRoboticsEnv):
         self._restore_scene()
         self._refresh()
 
+    def _apply_action(self, action) -> float:
+        # FetchEnv.step minus its observation, which costs as much as the physics (Python loops over
+        # joint names) and which the farm recomputes from the refreshed state anyway.
+        env = self.sim_env
+        env._set_action(np.clip(action, -1.0, 1.0))
+        env._mujoco_step(action)
+        env._step_callback()
+        self._refresh()
+        return float(env.compute_reward(self.achieved_goal(), env.goal, None))
+
     def _get_state(self) -> np.ndarray:
         d = self.data
         return np.concatenate([d.site_xpos[self._grip], d.qpos[self._qpos_idx], d.qvel[self._qvel_idx]])
@@ -303,6 +313,7 @@ class AdroitEnv(GymnasiumRoboticsEnv):
         actuators = [m.actuator(i).name for i in range(m.nu)]
         self._action_slots = np.array([ADROIT_JOINTS.index(a.removeprefix("A_")) for a in actuators])
         self._palm = m.site("S_grasp").id
+        self._state = np.zeros(ADROIT.state_dim)  # joints this task lacks stay 0
         self._success = _ADROIT_SUCCESS[self.env_spec.task.name]
 
     def _has_joint(self, name: str) -> bool:
@@ -312,9 +323,11 @@ class AdroitEnv(GymnasiumRoboticsEnv):
         return action[self._action_slots]
 
     def _get_state(self) -> np.ndarray:
-        joints = np.zeros(len(ADROIT_JOINTS))
-        joints[self._state_slots] = self.data.qpos[self._qpos_idx]
-        return np.concatenate([joints, self.data.site_xpos[self._palm]])
+        # One buffer per env: the base class converts it to a new float32 array for each observation.
+        state = self._state
+        state[self._state_slots] = self.data.qpos[self._qpos_idx]
+        state[-3:] = self.data.site_xpos[self._palm]
+        return state
 
     def _evaluate(self) -> dict:
         success, metric = self._success(self.sim_env, self.data)
