@@ -1,0 +1,39 @@
+"""`farm export DIR --format lerobot|hpt-zarr --out OUT`: write datasets in formats other tools read."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+NAME = "export"
+HELP = "export one dataset (or every dataset under DIR) as LeRobotDataset v3 or the HPT zarr replay buffer"
+
+FORMATS = ("lerobot", "hpt-zarr")
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("directory", type=Path, help="a dataset directory, or a parent of many")
+    parser.add_argument("--format", required=True, choices=FORMATS, help="output format")
+    parser.add_argument("--out", type=Path, required=True,
+                        help="output directory (for a parent DIR: one sub-directory per dataset)")
+    parser.add_argument("--allow-incomplete", action="store_true",
+                        help="export datasets whose generation has not finished")
+
+
+def run(args) -> int:
+    from generators.export_lerobot import export_lerobot
+    from generators.export_zarr import export_hpt_zarr
+    from generators.verify import find_datasets, verify_dataset
+
+    exporter = {"lerobot": export_lerobot, "hpt-zarr": export_hpt_zarr}[args.format]
+    datasets = find_datasets(args.directory)
+    for d in datasets:  # refuse before writing anything: an export of a broken dataset looks valid
+        problems = [p for p in verify_dataset(d).problems if not (args.allow_incomplete and "status is" in p)]
+        if problems:
+            raise ValueError(f"{d} fails `farm verify`: {problems[0]}")
+    single = len(datasets) == 1 and datasets[0] == args.directory
+    for d in datasets:
+        target = args.out if single else args.out / d.name
+        exporter(d, target)
+        print(f"{d} -> {target}", file=sys.stderr)
+    print(f"exported {len(datasets)} dataset(s) as {args.format} into {args.out}")
+    return 0

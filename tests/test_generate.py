@@ -1,0 +1,211 @@
+"""`farm generate` on real Ray workers, the template env and real HDF5: determinism, resume, faults."""
+import json
+import os
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+os.environ["FARM_ENV_MODULES"] = "envs._template.template"  # Ray workers register the template env too
+
+import envs  # noqa: E402
+import envs._template.template  # noqa: E402,F401
+from generators import pipeline  # noqa: E402
+from generators.dataset import MANIFEST, FarmDataset  # noqa: E402
+from generators.experts import expert_for, rollout  # noqa: E402
+from generators.recipe import GenerationSettings, RecipeError, load_recipe, plan_envs  # noqa: E402
+from generators.verify import verify_tree  # noqa: E402
+
+ENV = "template/planar2/reach"
+DIRNAME = "template__planar2__reach"
+# 20 steps is short enough that some episodes fail: success filtering and counts get exercised.
+SETTINGS = GenerationSettings(episodes=8, seed=100, image_size=16, config={"max_episode_steps": 20})
+
+
+def _plans(**changes):
+    fields = {**SETTINGS.__dict__, **changes}
+    return plan_envs([ENV], GenerationSettings(**fields))
+
+
+def _arrays(directory):
+    ds = FarmDataset(directory / DIRNAME)
+    return [(e.seed, e.states.tobytes(), e.actions.tobytes(), e.sim_states.tobytes(), e.images["top"].tobytes())
+            for e in ds.episodes()]
+
+
+def _manifest(directory):
+    return json.loads((directory / DIRNAME / MANIFEST).read_text())
+
+
+@pytest.fixture(scope="module")
+def reference(ray_local, tmp_path_factory):
+    """One uninterrupted 2-worker run, the dataset every other run must reproduce."""
+    out = tmp_path_factory.mktemp("reference")
+    summary = pipeline.generate(_plans(), out, workers=2, progress=False)
+    assert summary.complete
+    return out
+
+
+def test_dataset_equals_a_bare_loop_of_the_same_expert_and_seeds(reference):
+    m = _manifest(reference)
+    assert m["status"] == "complete" and m["counts"]["kept"] == 8
+    assert m["counts"]["attempted"] == m["counts"]["kept"] + m["counts"]["failed"] and m["counts"]["failed"] > 0
+    env = envs.make(ENV, image_size=16, max_episode_steps=20)
+    expert = expert_for(ENV)
+    expected = []
+    for seed in range(100, 100 + m["counts"]["attempted"]):
+        episode, result = rollout(env, expert, seed)
+        if result.success:
+            expected.append((seed, episode.states.tobytes(), episode.actions.tobytes(),
+                             episode.sim_states.tobytes(), episode.images["top"].tobytes()))
+    env.close()
+    assert _arrays(reference) == expected
+    assert [r.ok for r in verify_tree(reference)] == [True]
+
+
+def test_rerun_with_other_parallelism_gives_the_same_arrays(reference, tmp_path):
+    pipeline.generate(_plans(), tmp_path, workers=1, progress=False, in_flight_per_worker=1)
+    assert _arrays(tmp_path) == _arrays(reference)
+
+
+def test_interrupted_run_resumes_to_the_uninterrupted_dataset(reference, tmp_path):
+    def interrupt(generation):
+        if generation.writer.kept >= 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        pipeline.generate(_plans(), tmp_path, workers=2, progress=False, on_commit=interrupt)
+    cut = _manifest(tmp_path)
+    assert cut["status"] == "in_progress" and 3 <= cut["counts"]["kept"] < 8
+    pipeline.generate(_plans(), tmp_path, workers=2, progress=False)
+    assert _manifest(tmp_path)["status"] == "complete"
+    assert _arrays(tmp_path) == _arrays(reference)
+
+
+def test_killed_worker_loses_and_duplicates_nothing(reference, tmp_path):
+    pids, killed = [], []
+
+    def kill_once(generation):
+        if not killed:
+            os.kill(pids[0], signal.SIGKILL)  # as `kill -9` of the worker process would
+            killed.append(pids[0])
+
+    summary = pipeline.generate(_plans(), tmp_path, workers=2, progress=False,
+                                on_pool=lambda pool: pids.extend(pool.pids()), on_commit=kill_once)
+    assert killed and summary.worker_deaths == 1 and summary.reruns >= 1
+    assert _manifest(tmp_path)["worker_reruns"] == summary.reruns
+    assert _arrays(tmp_path) == _arrays(reference)
+    seeds = [s for s, *_ in _arrays(tmp_path)]
+    assert len(seeds) == len(set(seeds)) == 8
+
+
+def test_corrupt_shard_is_found_by_verify_and_regenerated(reference, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(pipeline, "MAX_EPISODES_PER_SHARD", 3)  # several shards from a tiny run
+    pipeline.generate(_plans(), tmp_path, workers=2, progress=False)
+    shard = tmp_path / DIRNAME / "shard-00001.hdf5"
+    shard.write_bytes(shard.read_bytes()[: shard.stat().st_size // 2])  # truncated, as by a full disk
+    [report] = verify_tree(tmp_path)
+    assert not report.ok and any("shard-00001.hdf5" in p and "sha256" in p for p in report.problems)
+    pipeline.generate(_plans(), tmp_path, workers=2, progress=False)
+    assert "re-generating shard-00001.hdf5" in capsys.readouterr().err
+    assert [r.ok for r in verify_tree(tmp_path)] == [True]
+    assert _arrays(tmp_path) == _arrays(reference)
+
+
+def test_action_noise_keeps_the_clean_expert_action_as_label(ray_local, tmp_path):
+    pipeline.generate(_plans(episodes=2, action_noise=0.2), tmp_path, workers=2, progress=False)
+    ds = FarmDataset(tmp_path / DIRNAME)
+    env = envs.make(ENV, image_size=16, max_episode_steps=20)
+    for ep in ds.episodes(images=False):
+        assert not np.allclose(ep.executed_actions, ep.actions)
+        # Replaying the executed (noisy) actions from the seed reproduces the recorded states.
+        obs, _ = env.reset(seed=ep.seed)
+        for t, action in enumerate(ep.executed_actions):
+            assert np.allclose(obs["state"], ep.states[t], atol=1e-6)
+            obs, *_ = env.step(action)
+    env.close()
+    assert ds.manifest["generator"]["action_noise"] == 0.2
+
+
+def test_bad_recipes_fail_naming_the_problem(tmp_path, monkeypatch):
+    import ray
+
+    def no_simulator(*args, **kwargs):
+        raise AssertionError("a simulator was started while validating a recipe")
+
+    monkeypatch.setattr(envs.registry, "make", no_simulator)
+    cases = {
+        "episodes: 1\nenvs: [{env: template/planar2/rech}]": "did you mean 'template/planar2/reach'",
+        "episodes: 1\nenvs: [{env: 'template/*/nothing'}]": "no env matches",
+        "episodes: 0\nenvs: [{env: template/planar2/reach}]": "episodes must be a positive integer",
+        "envs: [{env: template/planar2/reach, episodes: -3}]": "episodes must be a positive integer",
+        "envs: [{env: template/planar2/reach, episodes: two}]": "episodes must be a positive integer",
+        "episodes: 5\nenvs: [{env: template/planar2/reach, max_attempts: 2}]": "max_attempts must be an integer >= episodes",
+        "episodes: 1\nenvs: [{env: template/planar2/reach, action_noise: 3}]": "action_noise",
+        "episodes: 1\nenvs: [{env: template/planar2/reach, image_size: 4}]": "image_size",
+        "episodes: 1\nenvs: [{env: template/planar2/reach, cameras: [wrist]}]": "unknown camera",
+        "episodes: 1\nenvs: [{env: template/planar2/reach, epsiodes: 3}]": "unknown key(s) ['epsiodes']",
+        "episodes: 1\nenvs: [{env: gymnasium/adroit/door}]": "no scripted expert covers 'gymnasium/adroit/door'",
+        "episodes: 1\nenvs: [{env: template/planar2/reach}, {env: 'template/*/reach'}]": "matched by two entries",
+        "episodes: 1\nenvz: []": "unknown key(s) ['envz']",
+    }
+    for i, (text, message) in enumerate(cases.items()):
+        path = tmp_path / f"bad{i}.yaml"
+        path.write_text(text)
+        with pytest.raises(RecipeError) as info:
+            load_recipe(path)
+        assert message in str(info.value), (text, str(info.value))
+        assert str(path) in str(info.value)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_recipe(tmp_path / "missing.yaml")
+    assert not ray.is_initialized() or os.environ.get("RAY_ADDRESS")
+
+
+def test_cli_rejects_a_bad_recipe_before_starting_anything(tmp_path):
+    recipe = tmp_path / "bad.yaml"
+    recipe.write_text("episodes: 2\nenvs:\n  - env: robosuite/pnda/Lift\n")
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "farm", "generate", "--recipe", str(recipe), "--out", str(out)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "robosuite/pnda/Lift" in proc.stderr and "did you mean 'robosuite/panda/Lift'" in proc.stderr
+    assert "Started a local Ray" not in proc.stderr and not out.exists()
+
+
+def test_cli_flags_become_plans():
+    from farm.cli import build_parser
+    from farm.commands import generate as command
+    from generators import recipe
+
+    args = build_parser().parse_args(["generate", "--env", ENV, "--episodes", "3", "--out", "x", "--seed", "7",
+                                      "--no-images", "--max-attempts", "9", "--action-noise", "0.1"])
+    [plan] = command._plans(args, recipe)
+    assert (plan.episodes, plan.seed, plan.max_attempts, plan.action_noise) == (3, 7, 9, 0.1)
+    assert plan.config["render_images"] is False and plan.cameras == []
+    args = build_parser().parse_args(["generate", "--recipe", "recipes/smoke.yaml", "--episodes", "1", "--out", "x"])
+    plans = command._plans(args, recipe)
+    assert len({p.env_id.split("/")[0] for p in plans}) == 5 and all(p.episodes == 1 for p in plans)
+
+
+@pytest.mark.parametrize("path", ["recipes/smoke.yaml", "recipes/pretrain.yaml"])
+def test_shipped_recipes_are_valid(path):
+    plans = load_recipe(path)
+    assert plans and all(p.episodes > 0 for p in plans)
+    if path.endswith("pretrain.yaml"):
+        assert len({p.env_id.rsplit("/", 1)[0] for p in plans}) >= 10  # many embodiments
+
+
+def test_metaworld_reach_with_images(ray_local, tmp_path):
+    env_id = "metaworld/sawyer/reach-v3"
+    plans = plan_envs([env_id], GenerationSettings(episodes=2, image_size=32))
+    summary = pipeline.generate(plans, tmp_path, workers=2, progress=False)
+    assert summary.complete
+    [report] = verify_tree(tmp_path)
+    assert report.ok and report.episodes == 2
+    ds = FarmDataset(tmp_path / envs.spec(env_id).dirname)
+    ep = ds.episode(0)
+    assert set(ep.images) == set(envs.spec(env_id).embodiment.cameras)
+    assert all(v.shape[1:] == (32, 32, 3) and v.std() > 0 for v in ep.images.values())
+    assert ep.success and ds.stats()["episodes"] == 2
