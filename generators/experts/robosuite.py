@@ -100,6 +100,7 @@ class RobosuiteWaypointExpert(ExpertPolicy):
     # Tilt (roll/pitch) is corrected more gently than yaw: Sawyer's first joint rubs its pedestal
     # (a contact in robosuite's model), and a hard orientation hold then costs centimetres of reach.
     tilt_weight = 0.3
+    stall_steps = 10
     integral_limit = 0.8
 
     def __init__(self, env_id: str) -> None:
@@ -118,6 +119,7 @@ class RobosuiteWaypointExpert(ExpertPolicy):
         self._last_fingers = None
         self._still = 0
         self._integral = np.zeros(3)
+        self._best, self._since_best = np.inf, 0
 
     def build_phases(self) -> list[Phase]:
         raise NotImplementedError
@@ -136,6 +138,7 @@ class RobosuiteWaypointExpert(ExpertPolicy):
             self.steps_in_phase = 0
             self._still = 0
             self._integral[:] = 0.0
+            self._best, self._since_best = np.inf, 0
         return action
 
     def action_towards(self, target: np.ndarray, rot: np.ndarray, gripper: float) -> np.ndarray:
@@ -158,7 +161,19 @@ class RobosuiteWaypointExpert(ExpertPolicy):
             return False
         if phase.settle_gripper:
             return self._fingers_settled()
-        return bool(np.linalg.norm(target - self.arm.pos()) < phase.tol)
+        if hasattr(phase, "finished"):
+            return phase.finished()
+        distance = float(np.linalg.norm(target - self.arm.pos()))
+        return distance < phase.tol or self._stalled(distance)
+
+    def _stalled(self, distance: float) -> bool:
+        # Some arms hold a steady offset near the edge of their reach, or rest on what they carry;
+        # no progress for a while means this is as close as this phase gets.
+        if distance < self._best - 1e-3:
+            self._best, self._since_best = distance, 0
+        else:
+            self._since_best += 1
+        return self._since_best >= self.stall_steps
 
     def _fingers_settled(self) -> bool:
         fingers = self.env.rs.sim.data.qpos[self.env._gripper_qpos].copy()
@@ -273,3 +288,84 @@ class PickPlaceCanExpert(StackExpert):
             Phase("release", over_goal(goal[2] + 0.15), OPEN, settle_gripper=True, min_steps=4, max_steps=60),
             self.retreat_phase(),
         ]
+
+
+def rotate_about(point: np.ndarray, anchor: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """`point` rotated by `angle` (rad, right-handed) about the line through `anchor` along `axis`."""
+    from scipy.spatial.transform import Rotation
+
+    return anchor + Rotation.from_rotvec(axis / np.linalg.norm(axis) * angle).apply(point - anchor)
+
+
+@register_expert("robosuite/*/Door")
+class DoorExpert(RobosuiteWaypointExpert):
+    """Pinch the handle lever across its thickness, turn it down to free the latch, pull the door open.
+
+    The fingers close along the latch axis, so the lever pivots between the pads while the hand
+    follows its tip down an arc; then the hand follows the door's arc about the hinge.
+    """
+
+    turn_step = 0.25  # rad ahead on the lever's arc per step
+    pull_step = 0.08  # rad ahead on the door's arc per step
+    unlocked_at = 1.0  # rad of handle turn that clears the latch from the frame
+
+    def build_phases(self) -> list[Phase]:
+        rs = self.env.rs
+        model = rs.sim.model
+        self._handle = rs.door_handle_site_id
+        self._hinge = model.joint_name2id(rs.door.joints[0])
+        self._latch = model.joint_name2id(rs.door.joints[1])
+        self.grasp_rot = self.arm.top_down_rotation(self.joint_axis(self._latch))
+        self._turn_sign = self.turn_direction()
+
+        def at_handle(dz):
+            return lambda: self.arm.site_target_for_pads(self.handle_pos() + [0, 0, dz], self.grasp_rot)
+
+        return [
+            Phase("approach", at_handle(0.07), OPEN, tol=0.015),
+            Phase("descend", at_handle(0.0), OPEN, tol=0.008, max_steps=50),
+            Phase("grasp", at_handle(0.0), CLOSE, settle_gripper=True, min_steps=self.close_min_steps, max_steps=90),
+            TurnPhase("turn", self.turn_target, CLOSE, max_steps=60, expert=self),
+            Phase("pull", self.pull_target, CLOSE, tol=0.0, max_steps=300),
+        ]
+
+    def handle_pos(self) -> np.ndarray:
+        return self.env.rs.sim.data.site_xpos[self._handle].copy()
+
+    def joint_axis(self, joint: int) -> np.ndarray:
+        return self.env.rs.sim.data.xaxis[joint].copy()
+
+    def joint_anchor(self, joint: int) -> np.ndarray:
+        return self.env.rs.sim.data.xanchor[joint].copy()
+
+    def turn_direction(self) -> float:
+        """+1 or -1: the way of turning the lever that moves its tip down."""
+        down = rotate_about(self.handle_pos(), self.joint_anchor(self._latch), self.joint_axis(self._latch), 0.3)
+        return 1.0 if down[2] < self.handle_pos()[2] else -1.0
+
+    def handle_turn(self) -> float:
+        return float(self.env.rs.sim.data.qpos[self.env.rs.handle_qpos_addr])
+
+    def on_arc(self, joint: int, angle: float) -> np.ndarray:
+        pads = rotate_about(self.handle_pos(), self.joint_anchor(joint), self.joint_axis(joint), angle)
+        return self.arm.site_target_for_pads(pads, self.grasp_rot)
+
+    def turn_target(self) -> np.ndarray:
+        return self.on_arc(self._latch, self._turn_sign * self.turn_step)
+
+    def pull_target(self) -> np.ndarray:
+        # Keep the lever down while pulling, or the latch springs back into the frame.
+        hold = self._turn_sign * max(0.0, self.unlocked_at - abs(self.handle_turn()))
+        pads = rotate_about(self.handle_pos(), self.joint_anchor(self._latch), self.joint_axis(self._latch), hold)
+        pads = rotate_about(pads, self.joint_anchor(self._hinge), self.joint_axis(self._hinge), self.pull_step)
+        return self.arm.site_target_for_pads(pads, self.grasp_rot)
+
+
+@dataclass
+class TurnPhase(Phase):
+    """Follow the lever's arc until the handle has turned far enough to free the latch."""
+
+    expert: DoorExpert | None = None
+
+    def finished(self) -> bool:
+        return abs(self.expert.handle_turn()) >= self.expert.unlocked_at
