@@ -189,7 +189,9 @@ class RobosuiteWaypointExpert(ExpertPolicy):
     def body_rot(self, body_id: int) -> np.ndarray:
         return self.env.rs.sim.data.body_xmat[body_id].reshape(3, 3).copy()
 
-    def grasp_phases(self, body_id: int, pad_dz: float, hover: float = 0.08, lift: float = 0.12) -> list[Phase]:
+    def grasp_phases(
+        self, body_id: int, pad_dz: float, hover: float = 0.08, lift: float = 0.12, lift_steps: int = 50
+    ) -> list[Phase]:
         """Approach from above, descend, close, lift: the pick every task starts with."""
 
         def at(dz):
@@ -209,7 +211,7 @@ class RobosuiteWaypointExpert(ExpertPolicy):
             Phase("approach", at(hover), OPEN, tol=0.015),
             Phase("descend", at(0.0), OPEN, tol=0.006, max_steps=50),
             Phase("grasp", at(0.0), CLOSE, settle_gripper=True, min_steps=self.close_min_steps, max_steps=90),
-            Phase("lift", lift_target, CLOSE, tol=0.02, max_steps=50),
+            Phase("lift", lift_target, CLOSE, tol=0.02, max_steps=lift_steps),
         ]
 
     def grasp_rotation_for_box(self, body_id: int) -> np.ndarray:
@@ -244,7 +246,7 @@ class StackExpert(RobosuiteWaypointExpert):
 
             return target
 
-        return self.grasp_phases(a, pad_dz=0.0, lift=0.1) + [
+        return self.grasp_phases(a, pad_dz=0.0, lift=0.1, lift_steps=20) + [
             Phase("carry", over_b(0.05), CLOSE, tol=0.01, max_steps=80),
             Phase("place", over_b(0.003), CLOSE, tol=0.005, max_steps=40),
             Phase("release", over_b(0.003), OPEN, settle_gripper=True, min_steps=4, max_steps=60),
@@ -282,7 +284,7 @@ class PickPlaceCanExpert(StackExpert):
 
             return target
 
-        return self.grasp_phases(can, pad_dz=0.01, lift=0.2) + [
+        return self.grasp_phases(can, pad_dz=0.01, lift=0.2, lift_steps=25) + [
             Phase("carry", over_goal(self.carry_height), CLOSE, tol=0.02, max_steps=100),
             Phase("lower", over_goal(goal[2] + 0.15), CLOSE, tol=0.015, max_steps=60),
             Phase("release", over_goal(goal[2] + 0.15), OPEN, settle_gripper=True, min_steps=4, max_steps=60),
