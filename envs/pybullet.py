@@ -10,14 +10,18 @@ targets with damped-least-squares IK computed by pinocchio on the same URDF that
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import math
 import os
 import re
+import sys
 import tempfile
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from string import Template
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -37,6 +41,9 @@ HOME_TCP = (0.5, 0.0, 0.25)  # every arm starts with its fingers pointing down a
 PHYSICS_HZ = 240.0
 CONTROL_HZ = 20.0
 MAX_DELTA_POS, MAX_DELTA_YAW = 0.03, 0.2  # per control step: metres, radians
+PER_STEP_CALLS = ("stepSimulation", "getJointStates", "getBasePositionAndOrientation",
+                  "setJointMotorControlArray", "getCameraImage", "computeViewMatrix")
+TCP_LOW, TCP_HIGH = np.array((0.15, -0.5, TABLE_TOP + 0.005)), np.array((0.85, 0.5, 0.6))  # IK targets
 LIFT_HEIGHT = 0.06  # pick-cube succeeds once the held cube's bottom is this far above the table
 PLACE_TOLERANCE = 0.03
 
@@ -174,9 +181,10 @@ class ArmKinematics:
     """Forward kinematics and damped-least-squares IK of the TCP, from the arm's URDF (pinocchio)."""
 
     def __init__(self, urdf: Path, tcp_link: str, arm_joints: tuple[str, ...], home: np.ndarray):
+        import eigenpy
         import pinocchio as pin
 
-        self._pin = pin
+        self._pin, self._eigenpy = pin, eigenpy
         self.model = pin.buildModelFromUrdf(str(urdf))
         self.data = self.model.createData()
         if not self.model.existFrame(tcp_link):
@@ -195,6 +203,7 @@ class ArmKinematics:
         self.upper = self.model.upperPositionLimit[self.q_index]
         self.home = np.asarray(home, np.float64)
         self._q = pin.neutral(self.model)
+        self._eye6, self._no_pull = np.eye(6), np.zeros(len(self.q_index))
 
     def _full(self, q_arm: np.ndarray) -> np.ndarray:
         self._q[self.q_index] = q_arm
@@ -207,26 +216,27 @@ class ArmKinematics:
         pose = self.data.oMf[self.tcp]
         return pose.translation.copy(), pose.rotation.copy()
 
-    def ik(self, q_arm, position, rotation, iterations: int = 2, damping: float = 0.05, null_gain: float = 0.05):
+    def ik(self, q_arm, position, rotation, iterations: int = 1, damping: float = 0.05, null_gain: float = 0.05):
         """Joint angles that move the TCP toward (`position`, `rotation`), from `q_arm`.
 
         Damped least squares keeps steps bounded near singularities; a small null-space pull toward
-        the home pose keeps 7-DoF arms from drifting along their redundancy.
+        the home pose keeps redundant arms from drifting along their redundancy. One iteration per
+        control step is enough there: the next step starts again from the measured pose.
         """
-        pin = self._pin
+        pin, eigenpy = self._pin, self._eigenpy
         q = np.array(q_arm, np.float64)
+        damping_eye = (damping**2) * self._eye6
         for _ in range(iterations):
-            full = self._full(q)
-            jac = pin.computeFrameJacobian(self.model, self.data, full, self.tcp, pin.LOCAL_WORLD_ALIGNED)
+            jac = pin.computeFrameJacobian(self.model, self.data, self._full(q), self.tcp, pin.LOCAL_WORLD_ALIGNED)
             pose = self.data.oMf[self.tcp]  # placement updated by computeFrameJacobian
             error = np.concatenate([position - pose.translation, pin.log3(rotation @ pose.rotation.T)])
             J = jac[:, self.v_index]
-            JJt = J @ J.T + (damping**2) * np.eye(6)
-            dq = J.T @ np.linalg.solve(JJt, error)
-            if len(q) > 6:
-                null = np.eye(len(q)) - J.T @ np.linalg.solve(JJt, J)
-                dq += null @ (null_gain * (self.home - q))
-            q = np.clip(q + dq, self.lower, self.upper)
+            # dq = z + J^T (J J^T + d^2 I)^-1 (e - J z): the DLS step plus the pull z toward home,
+            # projected onto the null space. One 6x6 solve, by Eigen (numpy's LAPACK call costs more
+            # than the whole IK at this size).
+            pull = null_gain * (self.home - q) if len(q) > 6 else self._no_pull
+            q = q + pull + J.T @ eigenpy.LDLT(J @ J.T + damping_eye).solve(error - J @ pull)
+            q = np.minimum(np.maximum(q, self.lower), self.upper)
         return q
 
 
@@ -241,8 +251,37 @@ def tcp_yaw(rotation: np.ndarray) -> float:
     return float(np.arctan2(rotation[1, 0], rotation[0, 0]))
 
 
+def _norm(v: np.ndarray) -> float:
+    return math.sqrt(float(v @ v))  # np.linalg.norm costs several times more on 3-vectors
+
+
 def wrap_angle(angle):
+    """Angle(s) in [-pi, pi)."""
     return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+@contextlib.contextmanager
+def quiet_stdout():
+    """Silence C-level prints on stdout (PyBullet's build banner), which would corrupt JSON output."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def connect_direct():
+    """The pybullet module and a new DIRECT-mode BulletClient of its own."""
+    with quiet_stdout():
+        import pybullet
+        from pybullet_utils.bullet_client import BulletClient
+
+        return pybullet, BulletClient(connection_mode=pybullet.DIRECT)
 
 
 # ---- the environment ----------------------------------------------------------------------------
@@ -250,14 +289,13 @@ class PyBulletTableTopEnv(FarmEnv):
     """A table, a 4 cm cube and a target marker in PyBullet DIRECT mode, one BulletClient per env."""
 
     def _setup(self) -> None:
-        import pybullet
-        from pybullet_utils.bullet_client import BulletClient
-
         self.arm = ARMS[self.embodiment.robot]
         self.goal = self.env_spec.task.options["goal"]
         urdf = assembled_urdf(self.arm)
-        self._pb = pybullet
-        self.client = BulletClient(connection_mode=pybullet.DIRECT)
+        self._pb, self.client = connect_direct()
+        # BulletClient builds a new partial on every attribute access (~10 us, as much as the IK):
+        # bind the calls made every step once.
+        self._calls = SimpleNamespace(**{name: getattr(self.client, name) for name in PER_STEP_CALLS})
         self.client.setGravity(0, 0, -9.81)
         self.client.setTimeStep(1.0 / PHYSICS_HZ)
         self._substeps = int(round(PHYSICS_HZ / CONTROL_HZ))
@@ -266,7 +304,11 @@ class PyBulletTableTopEnv(FarmEnv):
         self.kinematics = ArmKinematics(urdf, self.arm.tcp_link, self.arm.arm_joints, np.asarray(self.arm.home))
         self.home_q = self._solve_home()
         self._build_scene()
+        self._front_view = (self.client.computeViewMatrix((1.35, 0.0, 0.75), (0.35, 0.0, 0.12), (0, 0, 1)),
+                            self.client.computeProjectionMatrixFOV(50, 1.0, 0.05, 3.0))
+        self._wrist_projection = self.client.computeProjectionMatrixFOV(75, 1.0, 0.01, 2.0)
         self._cache: dict | None = None
+        self._target_pos: np.ndarray | None = None
 
     def _index_joints(self) -> None:
         c, joints, links = self.client, {}, {}
@@ -283,6 +325,9 @@ class PyBulletTableTopEnv(FarmEnv):
         self.finger_idx = [joints[j][0] for j in self.arm.gripper_joints]
         self.movable_idx = sorted(i for i, kind in joints.values() if kind != self._pb.JOINT_FIXED)
         self.tcp_idx = links[self.arm.tcp_link]
+        self._read_idx = self.arm_idx + self.finger_idx
+        self._arm_forces = [self.arm.arm_force] * len(self.arm_idx)
+        self._finger_forces = [self.arm.gripper_force] * len(self.finger_idx)
         for i in self.finger_idx:
             self.client.changeDynamics(self.robot, i, lateralFriction=1.5)
 
@@ -341,47 +386,48 @@ class PyBulletTableTopEnv(FarmEnv):
         # pick-cube has no target: its marker waits under the table, out of every camera's view.
         target_z = TABLE_TOP + 0.001 if self.goal == "place" else TABLE_TOP - 0.5
         c.resetBasePositionAndOrientation(self.target, (*target_xy, target_z), (0, 0, 0, 1))
-        self._cache = None
+        self._cache = self._target_pos = None
 
     def _apply_action(self, action) -> float:
-        c, pb, arm = self.client, self._pb, self.arm
+        c, pb, arm = self._calls, self._pb, self.arm
         now = self._read()
-        position = np.clip(now["tcp"] + action[:3], (0.15, -0.5, TABLE_TOP + 0.005), (0.85, 0.5, 0.6))
+        position = np.minimum(np.maximum(now["tcp"] + action[:3], TCP_LOW), TCP_HIGH)
         rotation = down_rotation(tcp_yaw(now["tcp_rot"]) + float(action[3]))
         q_target = self.kinematics.ik(now["q_arm"], position, rotation)
         closing = (float(action[4]) + 1.0) / 2.0
         finger = arm.gripper_open + (arm.gripper_closed - arm.gripper_open) * closing
         c.setJointMotorControlArray(self.robot, self.arm_idx, pb.POSITION_CONTROL, targetPositions=q_target,
-                                    forces=[arm.arm_force] * len(self.arm_idx))
+                                    forces=self._arm_forces)
         c.setJointMotorControlArray(self.robot, self.finger_idx, pb.POSITION_CONTROL,
-                                    targetPositions=[finger] * len(self.finger_idx),
-                                    forces=[arm.gripper_force] * len(self.finger_idx))
+                                    targetPositions=[finger] * len(self.finger_idx), forces=self._finger_forces)
         for _ in range(self._substeps):
             c.stepSimulation()
         self._cache = None
         now = self._read()
-        reward = -float(np.linalg.norm(now["tcp"] - now["cube"]))
+        reward = -_norm(now["tcp"] - now["cube"])
         if self.goal == "place":
-            reward -= float(np.linalg.norm(now["cube"][:2] - now["target"][:2]))
+            reward -= _norm(now["cube"][:2] - now["target"][:2])
         return reward
 
     def _read(self) -> dict:
         """Everything the hooks need from the simulator, read once per step."""
         if self._cache is None:
-            c = self.client
-            states = c.getJointStates(self.robot, self.movable_idx)
-            q = {i: s[0] for i, s in zip(self.movable_idx, states)}
-            q_arm = np.array([q[i] for i in self.arm_idx])
+            c = self._calls
+            n = len(self.arm_idx)
+            states = c.getJointStates(self.robot, self._read_idx)
+            q_arm = np.array([s[0] for s in states[:n]])
             tcp, tcp_rot = self.kinematics.fk(q_arm)
             cube, cube_quat = c.getBasePositionAndOrientation(self.cube)
+            if self._target_pos is None:  # the marker only moves at reset and set_sim_state
+                self._target_pos = np.asarray(c.getBasePositionAndOrientation(self.target)[0])
             self._cache = {
                 "q_arm": q_arm,
-                "opening": sum(abs(q[i] - self.arm.gripper_closed) for i in self.finger_idx),
+                "opening": sum(abs(s[0] - self.arm.gripper_closed) for s in states[n:]),
                 "tcp": tcp,
                 "tcp_rot": tcp_rot,
                 "cube": np.asarray(cube),
                 "cube_quat": np.asarray(cube_quat),
-                "target": np.asarray(c.getBasePositionAndOrientation(self.target)[0]),
+                "target": self._target_pos,
             }
         return self._cache
 
@@ -411,17 +457,16 @@ class PyBulletTableTopEnv(FarmEnv):
 
     # ---- cameras ---------------------------------------------------------------------------------
     def _render_camera(self, camera: str) -> np.ndarray:
-        c, size = self.client, self.image_size
+        c, size = self._calls, self.image_size
         if camera == "front":
-            view = c.computeViewMatrix((1.35, 0.0, 0.75), (0.35, 0.0, 0.12), (0, 0, 1))
-            projection = c.computeProjectionMatrixFOV(50, 1.0, 0.05, 3.0)
+            view, projection = self._front_view
         else:
             now = self._read()
             rot = now["tcp_rot"]
             # Mounted beside the palm, looking along the approach axis at the fingertips and below.
             eye = now["tcp"] - 0.11 * rot[:, 2] + 0.07 * rot[:, 0]
             view = c.computeViewMatrix(eye, now["tcp"] + 0.12 * rot[:, 2], rot[:, 0])
-            projection = c.computeProjectionMatrixFOV(75, 1.0, 0.01, 2.0)
+            projection = self._wrist_projection
         _, _, rgba, _, _ = c.getCameraImage(size, size, view, projection, renderer=self._pb.ER_TINY_RENDERER,
                                             flags=self._pb.ER_NO_SEGMENTATION_MASK)
         return np.ascontiguousarray(np.reshape(rgba, (size, size, 4))[:, :, :3], dtype=np.uint8)
@@ -447,7 +492,7 @@ class PyBulletTableTopEnv(FarmEnv):
         c.resetBasePositionAndOrientation(self.target, state[13:16], (0, 0, 0, 1))
         for k, i in enumerate(self.movable_idx):
             c.resetJointState(self.robot, i, state[16 + k], state[16 + n + k])
-        self._cache = None
+        self._cache = self._target_pos = None
 
     @property
     def renderer_open(self) -> bool:
