@@ -39,6 +39,11 @@ ACTION_NAMES = ("d_x", "d_y", "d_z", "d_rot_x", "d_rot_y", "d_rot_z", "gripper")
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 CONTROL_HZ = 20.0
 BUILD_SEED = 0  # fixes object sizes at construction, so every instance builds the same model
+# Collision geoms that touch their own parent link at rest in robosuite 1.5.2's models. Sawyer's
+# link-0 sphere rubs the arm base cylinder, and the friction jams the base joint j0, so the arm
+# cannot turn at its base and sideways moves cost centimetres of error. The geom sits 0.3 m up the
+# pedestal where no task object reaches, so its collisions are switched off.
+SELF_CONTACT_GEOMS = {"sawyer": ("robot0_link0_collision",)}
 
 
 def arm_spec(arm: str) -> EmbodimentSpec:
@@ -107,9 +112,16 @@ class RobosuiteEnv(FarmEnv):
         self._eef_site = self.robot.eef_site_id["right"]
         self._gripper_qpos = np.asarray(self.robot._ref_gripper_joint_pos_indexes["right"])
         self._placed_bodies = placed_bodies(self.rs)
+        self._release_self_contacts()
         self._gripper_command_dim = len(np.atleast_1d(self.gripper.format_action(np.zeros(self.gripper.dof))))
         if self.render_images:
             self._configure_renderer()
+
+    def _release_self_contacts(self) -> None:
+        model = self.rs.sim.model
+        for name in SELF_CONTACT_GEOMS.get(self.embodiment.robot, ()):
+            geom = model.geom_name2id(name)
+            model.geom_contype[geom] = model.geom_conaffinity[geom] = 0
 
     def _configure_renderer(self) -> None:
         import mujoco

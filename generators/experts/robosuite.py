@@ -33,6 +33,7 @@ class Phase:
     max_steps: int = 80  # then the phase ends anyway, so a stuck phase cannot eat the episode
     settle_gripper: bool = False  # end when the fingers stop moving instead of on reaching
     min_steps: int = 0
+    speed: float = 1.0  # largest position action; carrying slower keeps the object in the fingers
 
 
 class ArmGeometry:
@@ -131,7 +132,7 @@ class RobosuiteWaypointExpert(ExpertPolicy):
     def act(self, obs, env) -> np.ndarray:
         phase = self.phases[min(self.index, len(self.phases) - 1)]
         target = phase.target()
-        action = self.action_towards(target, self.grasp_rot, phase.gripper)
+        action = self.action_towards(target, self.grasp_rot, phase.gripper, phase.speed)
         self.steps_in_phase += 1
         if self.index < len(self.phases) - 1 and self.phase_done(phase, target):
             self.index += 1
@@ -141,7 +142,7 @@ class RobosuiteWaypointExpert(ExpertPolicy):
             self._best, self._since_best = np.inf, 0
         return action
 
-    def action_towards(self, target: np.ndarray, rot: np.ndarray, gripper: float) -> np.ndarray:
+    def action_towards(self, target: np.ndarray, rot: np.ndarray, gripper: float, speed: float = 1.0) -> np.ndarray:
         """OSC delta action moving the eef site toward `target` with orientation `rot`."""
         from scipy.spatial.transform import Rotation
 
@@ -150,6 +151,7 @@ class RobosuiteWaypointExpert(ExpertPolicy):
         self._integral = np.clip(self._integral + self.pos_integral_gain * error, -self.integral_limit,
                                  self.integral_limit)
         d_pos = error * self.pos_gain + self._integral
+        d_pos *= min(1.0, speed / (np.abs(d_pos).max() + 1e-9))  # scale, not clip: keep the direction
         rot_error = Rotation.from_matrix(rot @ self.arm.rot().T).as_rotvec() * [self.tilt_weight, self.tilt_weight, 1.0]
         d_rot = base_t @ rot_error / ROT_SCALE * self.rot_gain
         return np.clip(np.concatenate([d_pos, d_rot, [gripper]]), -1.0, 1.0).astype(np.float32)
@@ -209,6 +211,8 @@ class RobosuiteWaypointExpert(ExpertPolicy):
 
         return [
             Phase("approach", at(hover), OPEN, tol=0.015),
+            # Line up over the object before going down, or a finger lands on it and pushes it away.
+            Phase("align", at(hover * 0.5), OPEN, tol=0.005, max_steps=30),
             Phase("descend", at(0.0), OPEN, tol=0.006, max_steps=50),
             Phase("grasp", at(0.0), CLOSE, settle_gripper=True, min_steps=self.close_min_steps, max_steps=90),
             Phase("lift", lift_target, CLOSE, tol=0.02, max_steps=lift_steps),
@@ -247,7 +251,7 @@ class StackExpert(RobosuiteWaypointExpert):
             return target
 
         return self.grasp_phases(a, pad_dz=0.0, lift=0.1, lift_steps=20) + [
-            Phase("carry", over_b(0.05), CLOSE, tol=0.01, max_steps=80),
+            Phase("carry", over_b(0.05), CLOSE, tol=0.01, max_steps=80, speed=0.5),
             Phase("place", over_b(0.003), CLOSE, tol=0.005, max_steps=40),
             Phase("release", over_b(0.003), OPEN, settle_gripper=True, min_steps=4, max_steps=60),
             self.retreat_phase(),
@@ -285,7 +289,7 @@ class PickPlaceCanExpert(StackExpert):
             return target
 
         return self.grasp_phases(can, pad_dz=0.01, lift=0.2, lift_steps=25) + [
-            Phase("carry", over_goal(self.carry_height), CLOSE, tol=0.02, max_steps=100),
+            Phase("carry", over_goal(self.carry_height), CLOSE, tol=0.02, max_steps=100, speed=0.6),
             Phase("lower", over_goal(goal[2] + 0.15), CLOSE, tol=0.015, max_steps=60),
             Phase("release", over_goal(goal[2] + 0.15), OPEN, settle_gripper=True, min_steps=4, max_steps=60),
             self.retreat_phase(),

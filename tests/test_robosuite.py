@@ -1,0 +1,117 @@
+"""robosuite family: conformance over the registry, per-arm facts checked against robosuite, experts."""
+import numpy as np
+import pytest
+
+import envs
+from envs.robosuite import ARMS, TASKS
+from generators.experts import expert_for, has_expert, rollout
+
+pytest.importorskip("robosuite")
+
+ALL_IDS = [f"robosuite/{arm}/{task.name}" for arm in ARMS for task in TASKS]
+# One env per arm and one per task, each with a different pairing, in the default run.
+DEFAULT_IDS = [
+    "robosuite/panda/Lift",
+    "robosuite/sawyer/Stack",
+    "robosuite/ur5e/PickPlaceCan",
+    "robosuite/iiwa/NutAssemblySquare",
+    "robosuite/kinova3/Door",
+    "robosuite/jaco/Lift",
+]
+SLOW_IDS = [i for i in ALL_IDS if i not in DEFAULT_IDS]
+
+
+def test_every_arm_task_pair_is_registered():
+    ids = {s.id for s in envs.all_specs() if s.sim == "robosuite"}
+    assert ids == set(ALL_IDS)
+    assert all(has_expert(f"robosuite/{arm}/{t}") for arm in ARMS for t in ("Lift", "Stack", "PickPlaceCan", "Door"))
+
+
+def _check_env(env_id):
+    env = envs.make(env_id, image_size=32)
+    arm = env_id.split("/")[1]
+    # The static spec hard-codes each gripper's joint count; robosuite is the authority.
+    assert len(env.unwrapped._gripper_qpos) == ARMS[arm][1], f"{arm}: gripper joint count changed in robosuite"
+    assert env.unwrapped.robot.name == ARMS[arm][0]
+    assert env.unwrapped.rs.control_freq == env.unwrapped.embodiment.control_hz
+    assert envs.check(env, steps=3)[-1] == "close_releases_renderer"
+
+
+@pytest.mark.parametrize("env_id", DEFAULT_IDS)
+def test_env_passes_check(env_id):
+    _check_env(env_id)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", SLOW_IDS)
+def test_env_passes_check_slow(env_id):
+    _check_env(env_id)
+
+
+def test_state_only_has_no_renderer_and_seeds_without_global_rng():
+    env = envs.make("robosuite/panda/Lift", render_images=False)
+    assert env.unwrapped.rs.has_offscreen_renderer is False and not env.unwrapped.renderer_open
+
+    def initial(seed):
+        obs, _ = env.reset(seed=seed)
+        return obs["state"], env.unwrapped.get_sim_state()
+
+    np.random.seed(123)
+    first = initial(11)
+    after_reset = np.random.rand()
+    np.random.seed(123)
+    assert after_reset == np.random.rand(), "reset drew from numpy's global RNG"
+    np.random.rand(1000)  # a disturbed global RNG must not change what a seed means
+    again, other = initial(11), initial(12)
+    assert np.array_equal(first[0], again[0]) and np.array_equal(first[1], again[1])
+    assert not np.allclose(first[1], other[1]), "different seeds placed the cube identically"
+    env.close()
+
+
+def test_sim_state_replays_actions_exactly():
+    env = envs.make("robosuite/sawyer/Door", render_images=False)  # Door also moves a model body at reset
+    env.reset(seed=5)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (6, 7)).astype(np.float32)
+    actions[:, 6] = 1.0  # closing the gripper exercises its accumulated command
+    for a in actions[:3]:
+        env.step(a)
+    saved = env.unwrapped.get_sim_state()
+    expected = [env.step(a)[0]["state"] for a in actions[3:]]
+    env.reset(seed=99)
+    env.unwrapped.set_sim_state(saved)
+    replayed = [env.step(a)[0]["state"] for a in actions[3:]]
+    np.testing.assert_allclose(np.stack(replayed), np.stack(expected), atol=1e-6)
+    with pytest.raises(ValueError, match="robosuite/sawyer/Door: sim state has shape"):
+        env.unwrapped.set_sim_state(saved[:-1])
+    env.close()
+
+
+def test_agentview_is_upright():
+    env = envs.make("robosuite/panda/Lift", image_size=32, cameras=["agentview"])
+    frame = env.reset(seed=0)[0]["images"]["agentview"].astype(float)
+    env.close()
+    # Upright, the bright table fills the bottom of the frame and the robot the top.
+    assert frame[-8:].mean() > frame[:8].mean() + 20
+
+
+@pytest.mark.parametrize("env_id", ["robosuite/panda/Lift", "robosuite/ur5e/Lift"])
+def test_lift_expert_succeeds(env_id):
+    env = envs.make(env_id, render_images=False)
+    for seed in (0, 1):
+        episode, result = rollout(env, expert_for(env_id), seed)
+        assert result.success, f"{env_id} seed {seed}: {result.reason} after {result.steps} steps"
+        assert episode.states.shape == (result.steps, env.unwrapped.embodiment.state_dim)
+        assert np.abs(episode.actions).max() <= 1.0
+    env.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "env_id", [f"robosuite/{arm}/{task}" for task in ("Lift", "Stack", "PickPlaceCan", "Door") for arm in ARMS]
+)
+def test_expert_succeeds_slow(env_id):
+    env = envs.make(env_id, render_images=False)
+    wins = sum(rollout(env, expert_for(env_id), seed, record=False)[1].success for seed in range(3))
+    env.close()
+    assert wins >= 2, f"{env_id}: expert succeeded in {wins}/3"
