@@ -10,6 +10,7 @@ renderer instead (see docs/envs/maniskill.md).
 """
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import numpy as np
@@ -22,6 +23,8 @@ TCP_POSE = ("tcp_x", "tcp_y", "tcp_z", "tcp_qw", "tcp_qx", "tcp_qy", "tcp_qz")
 INSTALL_HINT = "pip install mani-skill (and run scripts/install-system.sh for the Vulkan lavapipe)"
 # Metrics of ManiSkill's info that describe the episode bookkeeping, not the task.
 _NOT_METRICS = {"elapsed_steps", "reconfigure"}
+# What ManiSkill's parse_sim_and_render_backend accepts.
+RENDER_BACKEND = re.compile(r"cpu|gpu|cuda(:\d+)?|sapien_cpu|sapien_cuda|pci:.+")
 
 
 def proprioception(joints: tuple[str, ...]) -> tuple[str, ...]:
@@ -82,15 +85,28 @@ class ManiSkillEnv(FarmEnv):
     """A ManiSkill3 task (`env_spec.task.name` is its ManiSkill id) with robot `robot_uid`."""
 
     robot_uid: str = ""
-    extra_config = {"render_backend": "cpu"}  # "gpu" (or "cuda:N") renders on a GPU where one exists
+    extra_config = {
+        "render_backend": "cpu",  # "gpu" (or "cuda:N") renders on a GPU where one exists
+        # PhysX keeps contact caches across ManiSkill's resets, so an episode would depend (~1e-5,
+        # growing through contacts) on the episodes before it in the same process; rebuilding the
+        # scene at each reset (~0.2 s CPU) makes an episode a function of its seed alone.
+        "rebuild_scene_on_reset": True,
+    }
 
     def _setup(self) -> None:
+        backend = self.config["render_backend"]
+        if not isinstance(backend, str) or not RENDER_BACKEND.fullmatch(backend):
+            raise ValueError(
+                f"{self.env_spec.id}: render_backend must be 'cpu' (Vulkan lavapipe), 'gpu', 'cuda:N' or "
+                f"'pci:<bus id>', got {backend!r}"
+            )
         self._ms = make_maniskill(
             self.env_spec.task.name,
             robot_uid=self.robot_uid,
             obs_mode="rgb" if self.render_images else "state",
             image_size=self.image_size,
             render_backend=self.config["render_backend"],
+            rebuild_scene_on_reset=bool(self.config["rebuild_scene_on_reset"]),
             env_id=self.env_spec.id,
         )
         self._frames: dict[str, np.ndarray] | None = None  # camera frames of the current state
@@ -153,11 +169,11 @@ class ManiSkillEnv(FarmEnv):
 
 
 def make_maniskill(task: str, *, robot_uid: str, obs_mode: str, image_size: int, render_backend: str,
-                   env_id: str):
+                   rebuild_scene_on_reset: bool, env_id: str):
     """The unwrapped ManiSkill env, or a RuntimeError naming `env_id` and the Vulkan fix."""
     from envs.rendering import vulkan_icd
 
-    if render_backend == "cpu":
+    if render_backend in ("cpu", "sapien_cpu"):
         vulkan_icd()  # before sapien is imported: its Vulkan loader reads the ICD once
     import gymnasium as gym
     import mani_skill.envs  # noqa: F401  (registers the tasks with gymnasium)
@@ -167,6 +183,7 @@ def make_maniskill(task: str, *, robot_uid: str, obs_mode: str, image_size: int,
             task, robot_uids=robot_uid, obs_mode=obs_mode, control_mode="pd_joint_pos", num_envs=1,
             sim_backend="physx_cpu", render_backend=render_backend,
             sensor_configs=dict(width=image_size, height=image_size),
+            reconfiguration_freq=1 if rebuild_scene_on_reset else 0,
         )
     except RuntimeError as exc:
         if "device" not in str(exc).lower() and "vulkan" not in str(exc).lower():
