@@ -117,7 +117,7 @@ class RobosuiteWaypointExpert(ExpertPolicy):
         self.phases = self.build_phases()
         self.index = 0
         self.steps_in_phase = 0
-        self._last_fingers = None
+        self._last_gap = None
         self._still = 0
         self._integral = np.zeros(3)
         self._best, self._since_best = np.inf, 0
@@ -178,10 +178,12 @@ class RobosuiteWaypointExpert(ExpertPolicy):
         return self._since_best >= self.stall_steps
 
     def _fingers_settled(self) -> bool:
-        fingers = self.env.rs.sim.data.qpos[self.env._gripper_qpos].copy()
-        moved = np.inf if self._last_fingers is None else np.abs(fingers - self._last_fingers).max()
-        self._last_fingers = fingers
-        self._still = self._still + 1 if moved < 5e-4 else 0
+        # The pad gap, not the joints: Robotiq's six-joint linkage keeps jiggling once closed.
+        left, right = self.arm.pad_positions()
+        gap = float(np.linalg.norm(left - right))
+        moved = np.inf if self._last_gap is None else abs(gap - self._last_gap)
+        self._last_gap = gap
+        self._still = self._still + 1 if moved < 2e-4 else 0
         return self._still >= 3
 
     # ---- shared phase builders -----------------------------------------------------------------
