@@ -62,8 +62,23 @@ class RawScene:
         cube = p.createCollisionShape(p.GEOM_BOX, halfExtents=box, physicsClientId=cid)
         cube_vis = p.createVisualShape(p.GEOM_BOX, halfExtents=box, rgbaColor=(0.85, 0.1, 0.1, 1), physicsClientId=cid)
         self.cube = p.createMultiBody(0.05, cube, cube_vis, basePosition=(0.5, 0, pbf.CUBE_HALF), physicsClientId=cid)
+        # The same contact settings as the farm's scene; a cube left to sleep would be cheaper to simulate.
+        p.changeDynamics(self.cube, -1, lateralFriction=1.0, spinningFriction=0.001,
+                         activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=cid)
+        for i in self.finger_idx:
+            p.changeDynamics(self.robot, i, lateralFriction=1.5, physicsClientId=cid)
         self.projection = p.computeProjectionMatrixFOV(50, 1.0, 0.05, 3.0)
         self.front = p.computeViewMatrix((1.35, 0.0, 0.75), (0.35, 0.0, 0.12), (0, 0, 1))
+
+    def start_like(self, env) -> None:
+        """Put robot and cube where the farm env's episode starts."""
+        p, cid, base = self.p, self.cid, env.unwrapped
+        scene = base.scene()
+        p.resetBasePositionAndOrientation(self.cube, scene["cube"], base._read()["cube_quat"], physicsClientId=cid)
+        for i, q in zip(self.arm_idx, base.home_q):
+            p.resetJointState(self.robot, i, q, physicsClientId=cid)
+        for i in self.finger_idx:
+            p.resetJointState(self.robot, i, self.arm.gripper_open, physicsClientId=cid)
 
     def step(self, arm_targets, finger_target: float, render: bool) -> None:
         p, cid, arm = self.p, self.cid, self.arm
@@ -126,6 +141,7 @@ def measure(steps: int, render: bool, arm: str = "panda", size: int = 64) -> dic
     actions = (rng.uniform(-1, 1, (steps, 5)) * np.array([0.02, 0.02, 0.02, 0.1, 1.0])).astype(np.float32)
     targets = joint_targets(arm, actions)
     env, raw = farm_env(arm, steps, render, size), RawScene(pbf.ARMS[arm], size)
+    raw.start_like(env)
     totals = {"farm": np.zeros(2), "native": np.zeros(2)}
     for idx in np.array_split(np.arange(steps), BLOCKS):
         totals["farm"] += _timed(lambda: [env.step(actions[i]) for i in idx])

@@ -203,7 +203,8 @@ class ArmKinematics:
         self.upper = self.model.upperPositionLimit[self.q_index]
         self.home = np.asarray(home, np.float64)
         self._q = pin.neutral(self.model)
-        self._eye6, self._no_pull = np.eye(6), np.zeros(len(self.q_index))
+        self._eye6 = np.eye(6)
+        self.redundant = len(self.q_index) > 6
 
     def _full(self, q_arm: np.ndarray) -> np.ndarray:
         self._q[self.q_index] = q_arm
@@ -226,16 +227,21 @@ class ArmKinematics:
         pin, eigenpy = self._pin, self._eigenpy
         q = np.array(q_arm, np.float64)
         damping_eye = (damping**2) * self._eye6
+        error = np.empty(6)
         for _ in range(iterations):
             jac = pin.computeFrameJacobian(self.model, self.data, self._full(q), self.tcp, pin.LOCAL_WORLD_ALIGNED)
             pose = self.data.oMf[self.tcp]  # placement updated by computeFrameJacobian
-            error = np.concatenate([position - pose.translation, pin.log3(rotation @ pose.rotation.T)])
+            error[:3] = position - pose.translation
+            error[3:] = pin.log3(rotation @ pose.rotation.T)
             J = jac[:, self.v_index]
             # dq = z + J^T (J J^T + d^2 I)^-1 (e - J z): the DLS step plus the pull z toward home,
             # projected onto the null space. One 6x6 solve, by Eigen (numpy's LAPACK call costs more
             # than the whole IK at this size).
-            pull = null_gain * (self.home - q) if len(q) > 6 else self._no_pull
-            q = q + pull + J.T @ eigenpy.LDLT(J @ J.T + damping_eye).solve(error - J @ pull)
+            if self.redundant:
+                pull = null_gain * (self.home - q)
+                q = q + pull + J.T @ eigenpy.LDLT(J @ J.T + damping_eye).solve(error - J @ pull)
+            else:
+                q = q + J.T @ eigenpy.LDLT(J @ J.T + damping_eye).solve(error)
             q = np.minimum(np.maximum(q, self.lower), self.upper)
         return q
 
