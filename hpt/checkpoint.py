@@ -61,8 +61,10 @@ def pick_device(device: str | torch.device | None) -> torch.device:
 
 
 def load_checkpoint(directory: str | os.PathLike, device: str | torch.device | None = None,
-                    execute_steps: int | None = None, temporal_ensemble: bool = False):
-    """The policy stored in `directory`, every tensor loaded strictly, in eval mode."""
+                    execute_steps: int | None = None, temporal_ensemble: bool = False, optimize: str | None = "trace"):
+    """The policy stored in `directory`, every tensor loaded strictly, in eval mode.
+
+    `optimize`: "trace" (default), "compile" or None; see hpt.fast (eager remains the fallback)."""
     from hpt.policy import Policy
 
     config = read_config(directory)
@@ -75,7 +77,8 @@ def load_checkpoint(directory: str | os.PathLike, device: str | torch.device | N
     if execute_steps is not None:
         policy.execute_steps = max(1, int(execute_steps))
     policy.temporal_ensemble = temporal_ensemble
-    return policy.to(pick_device(device)).eval()
+    policy = policy.to(pick_device(device)).eval()
+    return policy.optimize(optimize)
 
 
 def load_train_state(directory: str | os.PathLike) -> dict[str, Any] | None:

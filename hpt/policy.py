@@ -61,6 +61,7 @@ class Policy(nn.Module):
         self.execute_steps = max(1, c.action_horizon // 2)
         self.temporal_ensemble = False
         self.rollouts = Rollouts()
+        self.fast = None
 
     # ---- building ----------------------------------------------------------------------------
     def add_embodiment(self, domain: str, emb: EmbodimentConfig, normalizers: dict[str, Normalizer] | None = None):
@@ -159,9 +160,29 @@ class Policy(nn.Module):
 
     def predict(self, domain: str, state: torch.Tensor, images: torch.Tensor | None = None,
                 reference: bool = False) -> torch.Tensor:
-        """Action chunks (B, H, A) in the embodiment's native units."""
+        """Action chunks (B, H, A) in the embodiment's native units (optimised when `optimize` was called)."""
+        if self.fast is not None and not reference and not self.training and not torch.is_grad_enabled():
+            out = self.fast(self, domain, state, images)
+            if out is not None:
+                return out
+        return self.predict_eager(domain, state, images, reference)
+
+    def predict_eager(self, domain: str, state: torch.Tensor, images: torch.Tensor | None = None,
+                      reference: bool = False) -> torch.Tensor:
         chunk = self.heads[domain](self.forward_features(domain, state, images, reference=reference))
         return self.normalizers[domain]["action"].unnormalize(chunk)
+
+    def optimize(self, mode: str | None = "trace") -> "Policy":
+        """Use traced ("trace") or compiled ("compile") inference in `predict`/`act`; None: eager."""
+        from hpt.fast import FastInference
+
+        self.fast = FastInference(mode) if mode else None
+        return self
+
+    def train(self, mode: bool = True) -> "Policy":
+        if getattr(self, "fast", None) is not None:
+            self.fast.clear()  # optimised functions hold frozen copies of the weights
+        return super().train(mode)
 
     # ---- closed loop ---------------------------------------------------------------------------
     def reset(self, slots: Iterable[int] | None = None) -> None:

@@ -88,6 +88,17 @@ def _ensemble(s: SlotState, chunk: np.ndarray) -> np.ndarray:
     return (w[:, None] * actions).sum(0) / w.sum()
 
 
+def _predict_bucketed(policy, domain: str, state: torch.Tensor, images: torch.Tensor | None) -> np.ndarray:
+    """Optimised functions are built per batch size: pad to a power of two so a few serve every count."""
+    n = len(state)
+    size = 1 << (n - 1).bit_length() if policy.fast is not None else n
+    if size != n:
+        pad = [0] * (size - n)
+        state = torch.cat([state, state[pad]])
+        images = None if images is None else torch.cat([images, images[pad]])
+    return policy.predict(domain, state, images)[:n].float().cpu().numpy()
+
+
 def act(policy, obs: dict[str, Any], embodiment: str, slots: Iterable[int] | None = None) -> np.ndarray:
     """See `Policy.act`."""
     domain, state, images = _check_obs(policy, obs, embodiment)
@@ -116,7 +127,7 @@ def act(policy, obs: dict[str, Any], embodiment: str, slots: Iterable[int] | Non
         windows = [_window(states[i].history, t) for i in plan]
         st = torch.from_numpy(np.stack([[h[0] for h in w] for w in windows])).to(device)
         im = torch.stack([torch.stack([h[1] for h in w]) for w in windows]) if images else None
-        chunks = policy.predict(domain, st, im).float().cpu().numpy()
+        chunks = _predict_bucketed(policy, domain, st, im)
         for j, i in enumerate(plan):
             s = states[i]
             if policy.temporal_ensemble:

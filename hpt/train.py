@@ -147,7 +147,7 @@ def prepare(cfg: TrainConfig, device: torch.device):
     """Datasets, policy (fresh, from --init, or resumed), optimiser and scheduler, first step."""
     resumed = load_train_state(cfg.out) if cfg.resume else None
     if resumed is not None:
-        policy = load_checkpoint(cfg.out, device)
+        policy = load_checkpoint(cfg.out, device, optimize=None)
         c = policy.config
         cfg.observation_horizon, cfg.action_horizon, cfg.encoder = c.observation_horizon, c.action_horizon, c.encoder
         encoder = policy.encoders["image"] if policy.uses_images else None
