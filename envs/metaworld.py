@@ -99,6 +99,10 @@ PRIVILEGED_OBS_DIM = 39  # Meta-World's observation: hand, gripper, objects, pre
 class MetaWorldEnv(FarmEnv):
     """One Meta-World v3 task (a `SawyerXYZEnv`), goal observable to the expert only."""
 
+    # Reflective materials make MuJoCo draw the scene twice; off, a frame costs about half the CPU
+    # and looks nearly the same (only the table's faint reflections are gone).
+    extra_config = {"reflections": False}
+
     def _setup(self) -> None:
         import mujoco
         from metaworld.env_dict import ALL_V3_ENVIRONMENTS
@@ -133,15 +137,21 @@ class MetaWorldEnv(FarmEnv):
         # The offscreen buffer must hold the frame; Meta-World sizes it for 480 px.
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.image_size)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.image_size)
+        if not self.config["reflections"]:
+            model.mat_reflectance[:] = 0.0  # visual only: no effect on physics
         return MujocoCameraRenderer(model, self._env.data, self.image_size, shadows=self.config["shadows"])
 
     # ---- episode -------------------------------------------------------------------------------
     def _reset_sim(self, seed: int, options: dict[str, Any] | None) -> None:
         # Meta-World's reset(seed=) leaves the task vector's RNG alone: seed it here, per episode.
         self._env.np_random = np.random.Generator(np.random.PCG64(seed))
-        obs, _ = self._env.reset()
-        self._obs = obs
-        self._metrics = self._evaluate_without_side_effects(obs)
+        self._env.reset()
+        # Meta-World's reset ends with a simulation step or a move of goal sites and object bodies
+        # (dial, button box), so its positions and observation lag the state by a step or show the
+        # discarded first draw. Recompute them from the state (the position stage only: a full
+        # forward pass would perturb the solver's warm start), so the first frame replays exactly.
+        self._mj.mj_fwdPosition(self._env.model, self._env.data)
+        self._refresh_observation(prev_obs=None)
 
     def _evaluate_without_side_effects(self, obs: np.ndarray) -> dict[str, Any]:
         # Some tasks' rewards remember values from their first evaluation (bin-picking's margin,
@@ -201,7 +211,7 @@ class MetaWorldEnv(FarmEnv):
             self._apply_task_vector(rand_vec)
         self._mj.mj_setState(self._env.model, self._env.data, mj_state, self._state_sig)
         self._mj.mj_forward(self._env.model, self._env.data)
-        self._restore_observation(prev_obs)
+        self._refresh_observation(prev_obs)
 
     def _apply_task_vector(self, rand_vec: np.ndarray) -> None:
         # The task vector also moves model elements (goal sites, object bodies) and sets the
@@ -214,9 +224,10 @@ class MetaWorldEnv(FarmEnv):
         finally:
             env._freeze_rand_vec = False
 
-    def _restore_observation(self, prev_obs: np.ndarray) -> None:
+    def _refresh_observation(self, prev_obs: np.ndarray | None) -> None:
+        """Meta-World's observation and metrics of the current state; `prev_obs` None: at a reset."""
         env = self._env
-        env._prev_obs = prev_obs.copy()
+        env._prev_obs = env._get_curr_obs_combined_no_goal() if prev_obs is None else prev_obs.copy()
         obs = env._get_obs()  # as Meta-World's step computes it: current frame, previous frame, goal
         space = env.sawyer_observation_space
         self._obs = np.clip(obs, space.low, space.high)
