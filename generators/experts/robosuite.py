@@ -82,11 +82,18 @@ class ArmGeometry:
         return pad_point - rot @ self.pad_offset
 
 
-def yaw_aligned_axis(current: np.ndarray, object_rot: np.ndarray) -> np.ndarray:
-    """Of a box's four horizontal face normals, the one closest to the current closing direction."""
-    candidates = [object_rot[:, 0], -object_rot[:, 0], object_rot[:, 1], -object_rot[:, 1]]
-    flat = [np.array([c[0], c[1], 0.0]) for c in candidates]
-    return max(flat, key=lambda c: float(np.dot(c, current)) / (np.linalg.norm(c) + 1e-9))
+def yaw_aligned_axis(current: np.ndarray, object_rot: np.ndarray, avoid: np.ndarray | None = None) -> np.ndarray:
+    """Of a box's four horizontal face normals, the one closest to the current closing direction.
+
+    With `avoid` (a horizontal direction), only the face pair most across it is considered, so
+    the fingers do not open and close toward a neighbouring object.
+    """
+    pairs = [object_rot[:, 0], object_rot[:, 1]]
+    flat = [np.array([c[0], c[1], 0.0]) / (np.linalg.norm(c[:2]) + 1e-9) for c in pairs]
+    if avoid is not None:
+        flat = [min(flat, key=lambda c: abs(float(np.dot(c, avoid))))]
+    candidates = flat + [-c for c in flat]
+    return max(candidates, key=lambda c: float(np.dot(c, current)))
 
 
 class RobosuiteWaypointExpert(ExpertPolicy):
@@ -187,6 +194,17 @@ class RobosuiteWaypointExpert(ExpertPolicy):
         return self._still >= 3
 
     # ---- shared phase builders -----------------------------------------------------------------
+    def hold(self, dz: float = 0.0) -> Callable[[], np.ndarray]:
+        """A target fixed where the eef is when the phase starts (raised by `dz`)."""
+        latched: list[np.ndarray] = []
+
+        def target():
+            if not latched:
+                latched.append(self.arm.pos() + [0.0, 0.0, dz])
+            return latched[0]
+
+        return target
+
     def body_pos(self, body_id: int) -> np.ndarray:
         return self.env.rs.sim.data.body_xpos[body_id].copy()
 
@@ -204,24 +222,19 @@ class RobosuiteWaypointExpert(ExpertPolicy):
 
             return target
 
-        lifted = {}
-
-        def lift_target():
-            if "pos" not in lifted:
-                lifted["pos"] = self.arm.pos() + [0, 0, lift]
-            return lifted["pos"]
-
         return [
             Phase("approach", at(hover), OPEN, tol=0.015),
             # Line up over the object before going down, or a finger lands on it and pushes it away.
             Phase("align", at(hover * 0.5), OPEN, tol=0.005, max_steps=30),
             Phase("descend", at(0.0), OPEN, tol=0.006, max_steps=50),
+            # Keep following the object while closing: Jaco's thumb and fingers close unevenly and
+            # push it; a hand that follows ends with the object centred between them.
             Phase("grasp", at(0.0), CLOSE, settle_gripper=True, min_steps=self.close_min_steps, max_steps=90),
-            Phase("lift", lift_target, CLOSE, tol=0.02, max_steps=lift_steps),
+            Phase("lift", self.hold(dz=lift), CLOSE, tol=0.02, max_steps=lift_steps),
         ]
 
-    def grasp_rotation_for_box(self, body_id: int) -> np.ndarray:
-        axis = yaw_aligned_axis(self.arm.closing_direction(), self.body_rot(body_id))
+    def grasp_rotation_for_box(self, body_id: int, avoid: np.ndarray | None = None) -> np.ndarray:
+        axis = yaw_aligned_axis(self.arm.closing_direction(), self.body_rot(body_id), avoid)
         return self.arm.top_down_rotation(axis)
 
 
@@ -242,7 +255,8 @@ class StackExpert(RobosuiteWaypointExpert):
     def build_phases(self) -> list[Phase]:
         rs = self.env.rs
         a, b = rs.cubeA_body_id, rs.cubeB_body_id
-        self.grasp_rot = self.grasp_rotation_for_box(a)
+        to_b = self.body_pos(b) - self.body_pos(a)
+        self.grasp_rot = self.grasp_rotation_for_box(a, avoid=to_b / np.linalg.norm(to_b))
         rest_height = rs.cubeA.size[2] + rs.cubeB.size[2]
 
         def over_b(dz):
@@ -255,19 +269,12 @@ class StackExpert(RobosuiteWaypointExpert):
         return self.grasp_phases(a, pad_dz=0.0, lift=0.1, lift_steps=20) + [
             Phase("carry", over_b(0.05), CLOSE, tol=0.01, max_steps=80, speed=0.5),
             Phase("place", over_b(0.003), CLOSE, tol=0.005, max_steps=40),
-            Phase("release", over_b(0.003), OPEN, settle_gripper=True, min_steps=4, max_steps=60),
+            Phase("release", self.hold(), OPEN, settle_gripper=True, min_steps=4, max_steps=60),
             self.retreat_phase(),
         ]
 
     def retreat_phase(self) -> Phase:
-        up = {}
-
-        def target():
-            if "pos" not in up:
-                up["pos"] = self.arm.pos() + [0, 0, 0.1]
-            return up["pos"]
-
-        return Phase("retreat", target, OPEN, tol=0.01, max_steps=60)
+        return Phase("retreat", self.hold(dz=0.1), OPEN, tol=0.01, max_steps=60)
 
 
 @register_expert("robosuite/*/PickPlaceCan")
@@ -293,7 +300,7 @@ class PickPlaceCanExpert(StackExpert):
         return self.grasp_phases(can, pad_dz=0.01, lift=0.2, lift_steps=25) + [
             Phase("carry", over_goal(self.carry_height), CLOSE, tol=0.02, max_steps=100, speed=0.6),
             Phase("lower", over_goal(goal[2] + 0.15), CLOSE, tol=0.015, max_steps=60),
-            Phase("release", over_goal(goal[2] + 0.15), OPEN, settle_gripper=True, min_steps=4, max_steps=60),
+            Phase("release", self.hold(), OPEN, settle_gripper=True, min_steps=4, max_steps=60),
             self.retreat_phase(),
         ]
 
