@@ -64,6 +64,9 @@ def connect(address: str | None = None, num_cpus: int | None = None, **init_kwar
             raise ValueError("num_cpus applies to a local Ray only; a cluster's resources are its own")
     else:
         kwargs["num_cpus"] = num_cpus if num_cpus is not None else os.cpu_count()
+        # "local": always a fresh embedded instance; without it ray.init joins whatever `ray start`
+        # cluster this machine runs (and then rejects num_cpus).
+        kwargs["address"] = "local"
         # The embedded instance serves this machine only: keep its traffic on loopback.
         kwargs["_node_ip_address"] = "127.0.0.1"
         _started_here = True

@@ -34,6 +34,7 @@ class EvalConfig:
     render_threads: int | None = None  # llvmpipe threads per worker; None: leave Mesa's default
     address: str | None = None
     env_modules: list[str] = field(default_factory=list)  # extra modules that register envs
+    env_options: dict[str, Any] = field(default_factory=dict)  # envs.make overrides for every env
     batch_wait_s: float = 0.02  # longest a checkpoint's batch waits for slower envs
 
     def validate(self) -> None:
@@ -59,6 +60,7 @@ class EvalConfig:
             "max_steps": self.max_steps,
             "image_size": self.image_size,
             "render_images": self.render_images,
+            "env_options": self.env_options,
             "policies": {p.name: p.identity() for p in policies},
             "policy_paths": {p.name: p.path for p in policies if p.path},
         }
@@ -93,6 +95,7 @@ def build_plan(config: EvalConfig) -> EvalPlan:
             raise envs.SimulatorUnavailable(reason)
         for policy in policies:
             check_policy_fits(policy, env_spec)
+            envs.resolve_config(env_spec, env_config(config, policy, env_spec))  # bad options fail here
     tasks = [
         EpisodeTask(policy=p.name, policy_kind=p.kind, env=s.id, episode=k, seed=config.base_seed + k,
                     env_config=env_config(config, p, s), video=k < config.videos)
@@ -103,8 +106,8 @@ def build_plan(config: EvalConfig) -> EvalPlan:
 
 def env_config(config: EvalConfig, policy: PolicyRef, env_spec) -> dict[str, Any]:
     """envs.make overrides: a checkpoint sees the cameras and image size it was trained with."""
-    out: dict[str, Any] = {"image_size": config.image_size, "render_images": config.render_images,
-                           "cameras": None}
+    out: dict[str, Any] = {**config.env_options, "image_size": config.image_size,
+                           "render_images": config.render_images, "cameras": None}
     if config.max_steps is not None:
         out["max_episode_steps"] = config.max_steps
     if policy.kind == CHECKPOINT:

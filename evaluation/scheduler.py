@@ -25,6 +25,8 @@ from evaluation.worker import EpisodeOutcome, simulator_worker_actor
 HEARTBEAT_EVERY_S = 1.0
 HEARTBEAT_GRACE_S = 5.0  # a worker that cannot answer its heartbeat this long holds the GIL: stuck
 MAKE_TIMEOUT_S = 300.0  # creating an env (model compile, first GL context) is slow but bounded
+KILL_WAIT_S = 30.0  # a killed worker whose episode has not failed by then is watched (and killed) again
+WORKER_START_TIMEOUT_S = 600.0
 
 
 @dataclass
@@ -79,8 +81,9 @@ class _Run:
         self.busy: dict[Any, tuple[int, EpisodeTask, float]] = {}  # ref -> (worker, task, submitted)
         self.recovering: dict[Any, int] = {}  # ready() ref -> worker being restarted
         self.last_env: dict[int, str] = {}
-        self.stuck_strikes: dict[int, float] = {}
+        self.beats: dict[Any, tuple[int, float]] = {}  # heartbeat ref -> (worker, sent at)
         self.kill_reasons: dict[int, str] = {}
+        self.killed_at: dict[int, float] = {}
 
     # ---- build ---------------------------------------------------------------------------------
     def _start_policy_servers(self) -> dict[str, Any]:
@@ -102,12 +105,17 @@ class _Run:
         return servers
 
     def _start_workers(self, n: int) -> None:
+        import ray
+
         modules = [m for m in os.environ.get("FARM_ENV_MODULES", "").split(",") if m] + list(self.config.env_modules)
         self.workers = [
             simulator_worker_actor(i, env_modules=modules, servers=self.servers,
                                    render_threads=self.config.render_threads)
             for i in range(n)
         ]
+        # Wait for every worker to start, so a slow start is never taken for a hung step and a
+        # worker that cannot start (a module that fails to import) fails the run here, clearly.
+        self.names = ray.get([w.ready.remote() for w in self.workers], timeout=WORKER_START_TIMEOUT_S)
 
     def _worker_count(self, todo: int) -> int:
         import ray
@@ -151,8 +159,9 @@ class _Run:
         try:
             outcome: EpisodeOutcome = ray.get(ref)
         except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError) as exc:
+            self.killed_at.pop(worker, None)
             reason = self.kill_reasons.pop(worker, None) or f"worker died ({type(exc).__name__})"
-            self._requeue_or_fail(task, queue, reason, worker="?")
+            self._requeue_or_fail(task, queue, reason, worker=self.names[worker])
             self._recover(worker)
             return []
         if outcome.retryable:
@@ -207,7 +216,7 @@ class _Run:
 
         worker = self.recovering.pop(ref)
         try:
-            ray.get(ref)
+            self.names[worker] = ray.get(ref)
         except ray.exceptions.RayError:  # still restarting: ask again
             time.sleep(0.2)
             self._recover(worker)
@@ -215,33 +224,39 @@ class _Run:
         return [worker]
 
     def _watch_heartbeats(self) -> None:
-        """Kill workers stuck in one step longer than the step timeout; Ray restarts them."""
+        """Kill workers stuck in one step longer than the step timeout; Ray restarts them.
+
+        Non-blocking: answers are read on the next round, so watching never delays results.
+        """
         import ray
 
-        running = {w: (ref, task) for ref, (w, task, _) in self.busy.items()}
-        if not running:
-            return
-        beats = {self.workers[w].heartbeat.remote(): w for w in running}
-        ready, late = ray.wait(list(beats), num_returns=len(beats), timeout=HEARTBEAT_GRACE_S)
-        for ref in ready:
-            try:
-                beat = ray.get(ref)
-            except ray.exceptions.RayError:
-                continue  # the worker died; its episode's own ref reports that
-            limit = MAKE_TIMEOUT_S if beat["phase"] == "make" else self.config.step_timeout_s
-            if beat["phase"] in ("make", "reset", "step") and beat["busy_s"] > limit:
-                self._kill(beats[ref], f"{beat['phase']} hung for more than {limit:g}s (step timeout)")
-        for ref in late:
-            worker = beats[ref]
-            self.stuck_strikes[worker] = self.stuck_strikes.get(worker, 0) + HEARTBEAT_GRACE_S
-            if self.stuck_strikes[worker] >= max(self.config.step_timeout_s, HEARTBEAT_GRACE_S):
-                self._kill(worker, f"unresponsive for {self.stuck_strikes[worker]:g}s (step timeout)")
+        now = time.monotonic()
+        for ref, (worker, sent) in list(self.beats.items()):
+            answered, _ = ray.wait([ref], timeout=0)
+            if answered:
+                del self.beats[ref]
+                try:
+                    beat = ray.get(ref)
+                except ray.exceptions.RayError:
+                    continue  # the worker died; its episode's own ref reports that
+                limit = MAKE_TIMEOUT_S if beat["phase"] == "make" else self.config.step_timeout_s
+                if beat["phase"] in ("make", "reset", "step") and beat["busy_s"] > limit:
+                    self._kill(worker, f"{beat['phase']} hung for more than {limit:g}s (step timeout)")
+            elif now - sent > max(self.config.step_timeout_s, HEARTBEAT_GRACE_S):
+                # The heartbeat thread cannot even answer: something holds the interpreter.
+                del self.beats[ref]
+                self._kill(worker, f"unresponsive for {now - sent:.0f}s (step timeout)")
+        asked = {w for w, _ in self.beats.values()}
+        for worker, _, _ in self.busy.values():
+            killed = self.killed_at.get(worker)
+            if worker not in asked and (killed is None or now - killed > KILL_WAIT_S):
+                self.beats[self.workers[worker].heartbeat.remote()] = (worker, now)
 
     def _kill(self, worker: int, reason: str) -> None:
         import ray
 
-        self.stuck_strikes.pop(worker, None)
         self.kill_reasons[worker] = reason  # its episode's failure is then reported as a hang, not a crash
+        self.killed_at[worker] = time.monotonic()
         ray.kill(self.workers[worker], no_restart=False)
 
     # ---- teardown ------------------------------------------------------------------------------

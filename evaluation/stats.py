@@ -66,7 +66,10 @@ def paired_difference_interval(both: int, only_a: int, only_b: int, neither: int
     l1, u1 = wilson_interval(both + only_a, n)
     l2, u2 = wilson_interval(both + only_b, n)
     denom = (both + only_a) * (only_b + neither) * (both + only_b) * (only_a + neither)
-    phi = (both * neither - only_a * only_b) / math.sqrt(denom) if denom > 0 else 0.0
+    cross = both * neither - only_a * only_b
+    if cross > 0:  # Newcombe's correction: without it perfectly concordant pairs give a zero-width CI
+        cross = max(cross - n / 2, 0.0)
+    phi = cross / math.sqrt(denom) if denom > 0 else 0.0
     d = p1 - p2
     low = math.sqrt(max(0.0, (p1 - l1) ** 2 - 2 * phi * (p1 - l1) * (u2 - p2) + (u2 - p2) ** 2))
     high = math.sqrt(max(0.0, (u1 - p1) ** 2 - 2 * phi * (u1 - p1) * (p2 - l2) + (p2 - l2) ** 2))

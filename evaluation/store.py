@@ -123,8 +123,8 @@ class ResultsStore:
 
 def check_compatible(out: Path, old: dict[str, Any], new: dict[str, Any]) -> None:
     """Records made with other episode settings or another checkpoint under the same name can't be mixed."""
-    for key in ("base_seed", "max_steps", "image_size", "render_images"):
-        if old.get(key) != new.get(key):
+    for key in ("base_seed", "max_steps", "image_size", "render_images", "env_options"):
+        if old.get(key, new.get(key)) != new.get(key):
             raise StoreError(
                 f"{out} holds episodes run with {key}={old.get(key)!r}, this run asks {key}={new.get(key)!r}; "
                 f"use the same {key} to continue, or another --out"

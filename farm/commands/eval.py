@@ -23,6 +23,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--retries", type=int, default=2, help="re-runs of an episode whose simulator crashed or hung")
     parser.add_argument("--step-timeout", type=float, default=60.0, help="seconds one env step may take")
     parser.add_argument("--render-threads", type=int, default=None, help="llvmpipe threads per worker (CPU rendering)")
+    parser.add_argument("--env-option", action="append", default=[], metavar="KEY=VALUE",
+                        help="envs.make option for every env, value parsed as YAML (e.g. shadows=true); repeatable")
     parser.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray)")
     parser.add_argument("--no-report", action="store_true", help="do not write/print the report at the end")
 
@@ -38,6 +40,7 @@ def run(args) -> int:
         workers=args.workers, base_seed=args.seed, videos=args.videos, max_steps=args.max_steps,
         image_size=args.image_size, render_images=args.render_images, retries=args.retries,
         step_timeout_s=args.step_timeout, render_threads=args.render_threads, address=args.address,
+        env_options=parse_env_options(args.env_option),
     )
     summary = evaluate(config)
     print(f"{summary.ran} episodes run, {summary.skipped} already recorded, {summary.planned} planned "
@@ -47,3 +50,16 @@ def run(args) -> int:
         print(render_markdown(build_report(read_records(args.out))))
         print("report: " + ", ".join(str(p) for p in paths.values()))
     return 0
+
+
+def parse_env_options(items: list[str]) -> dict:
+    """`KEY=VALUE` pairs -> dict, each value parsed as YAML (numbers, booleans, lists)."""
+    import yaml
+
+    options = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--env-option {item!r} must look like KEY=VALUE, e.g. shadows=true")
+        options[key.strip()] = yaml.safe_load(value)
+    return options
