@@ -137,11 +137,27 @@ def test_save_load_round_trip_gives_identical_outputs(pretrained, tmp_path):
     policy = Policy.load(pretrained)
     policy.save(tmp_path / "copy")
     again = Policy.load(tmp_path / "copy")
+    eager = Policy.load(tmp_path / "copy", optimize=None)
     rng = np.random.default_rng(0)
     obs = {"state": rng.normal(size=(3, 6)).astype(np.float32),
            "images": {"front": rng.integers(0, 255, (3, 32, 32, 3), dtype=np.uint8)}}
     for _ in range(3):
-        assert np.array_equal(policy.act(obs, "toy_arm"), again.act(obs, "toy/arm"))
+        a = policy.act(obs, "toy_arm")
+        assert np.array_equal(a, again.act(obs, "toy/arm"))
+        assert np.allclose(a, eager.act(obs, "toy_arm"), atol=1e-5)  # traced inference = eager
+    assert policy.fast.functions and not policy.fast.failed
+    with pytest.raises(ValueError, match="trace, compile"):
+        policy.optimize("jit")
+
+
+def test_trained_trunk_exports_in_the_official_layout(data, tmp_path):
+    out, exported = tmp_path / "ck", tmp_path / "official"
+    assert farm(["train", "--data", data["fin"], "--out", str(out), "--steps", "1", "--encoder", "none",
+                 "--export-trunk", str(exported), *TINY]) == 0
+    trunk = torch.load(exported / "trunk.pth", weights_only=True)
+    mine = load_file(str(out / "model.safetensors"))
+    assert set(trunk) == {k[len("trunk."):] for k in mine if k.startswith("trunk.trunk.")}
+    assert all(torch.equal(v, mine["trunk." + k]) for k, v in trunk.items())
 
 
 def test_act_keeps_history_and_chunks_per_slot():

@@ -38,6 +38,7 @@ def add_arguments(parser) -> None:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 is fastest on a busy machine)")
     p.add_argument("--resume", action="store_true", help="continue --out from its train_state.pt")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--export-trunk", metavar="DIR", help="also write the trained trunk as an official trunk.pth + config.yaml")
 
 
 def run(args) -> int:
@@ -52,5 +53,12 @@ def run(args) -> int:
         action_horizon=args.action_horizon, num_blocks=args.num_blocks, resume=args.resume,
         progress=not args.no_progress, threads=args.threads,
     )
-    print(json.dumps(train(cfg)))
+    summary = train(cfg)
+    if args.export_trunk:
+        from hpt import Policy
+        from hpt.official import export_official_trunk
+
+        export_official_trunk(Policy.load(args.out, "cpu", optimize=None).trunk["trunk"], args.export_trunk)
+        summary["exported_trunk"] = args.export_trunk
+    print(json.dumps(summary))
     return 0
