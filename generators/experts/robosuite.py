@@ -298,7 +298,7 @@ class PickPlaceCanExpert(StackExpert):
             return target
 
         return self.grasp_phases(can, pad_dz=0.01, lift=0.2, lift_steps=25) + [
-            Phase("carry", over_goal(self.carry_height), CLOSE, tol=0.02, max_steps=100, speed=0.6),
+            Phase("carry", over_goal(self.carry_height), CLOSE, tol=0.02, max_steps=100, speed=0.8),
             Phase("lower", over_goal(goal[2] + 0.15), CLOSE, tol=0.015, max_steps=60),
             Phase("release", self.hold(), OPEN, settle_gripper=True, min_steps=4, max_steps=60),
             self.retreat_phase(),
