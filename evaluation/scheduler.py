@@ -116,6 +116,11 @@ class _Run:
         # Wait for every worker to start, so a slow start is never taken for a hung step and a
         # worker that cannot start (a module that fails to import) fails the run here, clearly.
         self.names = ray.get([w.ready.remote() for w in self.workers], timeout=WORKER_START_TIMEOUT_S)
+        missing = ray.get(self.workers[0].missing_envs.remote(self.plan.env_ids))
+        if missing:
+            env_id, reason = next(iter(missing.items()))
+            raise KeyError(f"Ray workers cannot make {env_id!r}: {reason}. If its module is not in envs/, "
+                           "name it in FARM_ENV_MODULES before `farm eval` so workers import it too")
 
     def _worker_count(self, todo: int) -> int:
         import ray

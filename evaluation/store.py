@@ -66,10 +66,14 @@ class ResultsStore:
     def __enter__(self) -> "ResultsStore":
         self.out.mkdir(parents=True, exist_ok=True)
         self._lock()
-        self._check_and_write_settings()
-        self._cut_torn_line()
-        self.done = {r.key: r for r in read_records(self.out)}
-        self._records = (self.out / RECORDS).open("a", encoding="utf-8")
+        try:
+            self._check_and_write_settings()
+            self._cut_torn_line()
+            self.done = {r.key: r for r in read_records(self.out)}
+            self._records = (self.out / RECORDS).open("a", encoding="utf-8")
+        except BaseException:
+            self.__exit__()
+            raise
         return self
 
     def __exit__(self, *exc) -> None:

@@ -70,6 +70,21 @@ class SimulatorWorker:
     def ready(self) -> str:
         return self.name
 
+    @ray.method(concurrency_group="episodes")
+    def missing_envs(self, env_ids: list[str]) -> dict[str, str]:
+        """Env ids this worker cannot make, with why (not registered here, simulator missing)."""
+        import envs
+
+        missing = {}
+        for env_id in env_ids:
+            try:
+                reason = envs.spec(env_id).unavailable_reason()
+            except KeyError as exc:
+                reason = str(exc.args[0])
+            if reason:
+                missing[env_id] = reason
+        return missing
+
     @ray.method(concurrency_group="watch")
     def heartbeat(self) -> dict[str, Any]:
         """The current phase ("make", "reset", "step", "policy" or None) and how long it has lasted."""

@@ -1,0 +1,63 @@
+import json
+
+import pytest
+
+from evaluation.records import OK, SIM_ERROR, EpisodeRecord
+from evaluation.store import RECORDS, ResultsStore, StoreError, read_records
+
+SETTINGS = {"base_seed": 0, "max_steps": None, "image_size": 32, "render_images": False, "env_options": {},
+            "policies": {"expert": {"kind": "expert"}}}
+
+
+def _record(seed, policy="expert", status=OK):
+    return EpisodeRecord(policy=policy, env="template/planar2/reach", seed=seed, episode=seed, status=status,
+                         success=True if status == OK else None, episode_return=-1.0, length=10,
+                         wall_time_s=0.1, worker="w")
+
+
+def test_records_are_never_duplicated(tmp_path):
+    with ResultsStore(tmp_path, SETTINGS) as store:
+        assert store.append(_record(0)) and store.append(_record(1))
+        assert not store.append(_record(0))  # same key: skipped
+    with ResultsStore(tmp_path, SETTINGS) as store:
+        assert set(store.done) == {_record(0).key, _record(1).key}
+        assert not store.append(_record(1)) and store.append(_record(2, status=SIM_ERROR))
+    lines = (tmp_path / RECORDS).read_text().splitlines()
+    assert len(lines) == 3 and len({(json.loads(x)["policy"], json.loads(x)["seed"]) for x in lines}) == 3
+    assert [r.status for r in read_records(tmp_path)] == [OK, OK, SIM_ERROR]
+
+
+def test_a_line_torn_by_a_crash_is_dropped_and_cut(tmp_path):
+    with ResultsStore(tmp_path, SETTINGS) as store:
+        store.append(_record(0))
+    with (tmp_path / RECORDS).open("a") as f:
+        f.write('{"policy": "expert", "env": "templ')  # the process died mid-write
+    assert len(read_records(tmp_path)) == 1
+    with ResultsStore(tmp_path, SETTINGS) as store:
+        assert store.append(_record(1))
+    assert [r.seed for r in read_records(tmp_path)] == [0, 1]
+
+
+def test_a_corrupt_complete_line_is_an_error_naming_the_line(tmp_path):
+    (tmp_path / RECORDS).write_text('{"policy": "expert"}\n')
+    with pytest.raises(StoreError, match=r"records.jsonl:1: not an episode record"):
+        read_records(tmp_path)
+
+
+def test_a_second_writer_is_refused(tmp_path):
+    with ResultsStore(tmp_path, SETTINGS):
+        with pytest.raises(StoreError, match="in use by another"):
+            ResultsStore(tmp_path, SETTINGS).__enter__()
+
+
+def test_incompatible_settings_are_refused_before_anything_runs(tmp_path):
+    with ResultsStore(tmp_path, SETTINGS) as store:
+        store.append(_record(0))
+    with pytest.raises(StoreError, match=r"max_steps=None, this run asks max_steps=50"):
+        ResultsStore(tmp_path, {**SETTINGS, "max_steps": 50}).__enter__()
+    ckpt = {**SETTINGS, "policies": {"ckpt": {"kind": "checkpoint", "sha256": "aa"}}}
+    with ResultsStore(tmp_path, ckpt):
+        pass  # a new policy joins the run
+    other = {**SETTINGS, "policies": {"ckpt": {"kind": "checkpoint", "sha256": "bb"}}}
+    with pytest.raises(StoreError, match="policy name 'ckpt' was"):
+        ResultsStore(tmp_path, other).__enter__()
