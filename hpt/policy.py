@@ -97,6 +97,18 @@ class Policy(nn.Module):
             for d, e in self.config.embodiments.items()
         }
 
+    def check_compatible(self, embodiment: str, state_dim: int, action_dim: int) -> str:
+        """The domain of `embodiment`, or ValueError naming the env's and the checkpoint's side."""
+        domain = domain_name(embodiment)
+        known = self.config.embodiments
+        if domain not in known:
+            raise ValueError(f"embodiment {embodiment!r} is unknown to this checkpoint, which knows {sorted(known)}")
+        e = known[domain]
+        if (state_dim, action_dim) != (e.state_dim, e.action_dim):
+            raise ValueError(f"env {embodiment!r} has state/action dims {state_dim}/{action_dim}, the checkpoint's "
+                             f"{domain!r} has {e.state_dim}/{e.action_dim}")
+        return domain
+
     @property
     def uses_images(self) -> bool:
         return "image" in self.encoders

@@ -94,3 +94,23 @@ def test_bad_config_is_refused_with_the_choices():
         ModelConfig(size="tiny")
     with pytest.raises(ValueError, match="mlp, transformer, diffusion"):
         ModelConfig(head="gmm")
+
+
+def test_check_compatible_names_both_sides():
+    policy = _policy()
+    assert policy.check_compatible("toy/arm", 6, 3) == "toy_arm"
+    with pytest.raises(ValueError, match="7/3.*'toy_arm' has 6/3"):
+        policy.check_compatible("toy/arm", 7, 3)
+    with pytest.raises(ValueError, match="unknown.*toy_arm"):
+        policy.check_compatible("toy/leg", 6, 3)
+
+
+def test_hpt_imports_no_simulator():
+    import subprocess
+    import sys
+
+    code = ("import sys, hpt, hpt.train, hpt.official, hpt.data; "
+            "print([m for m in sys.modules if m.split('.')[0] in "
+            "('envs', 'mujoco', 'metaworld', 'robosuite', 'pybullet', 'mani_skill', 'sapien', 'ray')])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
