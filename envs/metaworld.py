@@ -86,6 +86,7 @@ INSTRUCTIONS: dict[str, str] = {
 MAX_PATH_LENGTH = 500  # Meta-World's own episode limit
 TASKS = tuple(TaskSpec(name, text, MAX_PATH_LENGTH) for name, text in sorted(INSTRUCTIONS.items()))
 FLIPPED_CAMERAS = ("corner", "corner2")  # their up vectors point down in Meta-World's XML: turn 180 deg
+MAX_TASK_VECTOR_DRAWS = 10  # a reset draws once per reset_model pass (two), more only to redraw
 PRIVILEGED_OBS_DIM = 39  # Meta-World's observation: hand, gripper, objects, previous frame, goal
 
 
@@ -217,12 +218,24 @@ class MetaWorldEnv(FarmEnv):
         # The task vector also moves model elements (goal sites, object bodies) and sets the
         # task's reference positions: a reset with that vector frozen rebuilds all of them.
         env = self._env
+        draws = 0
+
+        def saved_vector() -> np.ndarray:
+            # Tasks redraw until a placement constraint holds; a vector that fails it (one not saved
+            # by this env) would make them loop forever.
+            nonlocal draws
+            draws += 1
+            if draws > MAX_TASK_VECTOR_DRAWS:
+                raise ValueError(f"{self.env_spec.id}: the sim state's task vector {rand_vec.round(4).tolist()} "
+                                 "breaks the task's placement rules; use a state saved by get_sim_state")
+            return rand_vec.copy()
+
         env._last_rand_vec = rand_vec.copy()
-        env._freeze_rand_vec = True
+        env._get_state_rand_vec = saved_vector  # an instance attribute shadows the sampling method
         try:
             env.reset()
         finally:
-            env._freeze_rand_vec = False
+            del env._get_state_rand_vec
 
     def _refresh_observation(self, prev_obs: np.ndarray | None) -> None:
         """Meta-World's observation and metrics of the current state; `prev_obs` None: at a reset."""

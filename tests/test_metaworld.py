@@ -162,6 +162,11 @@ def test_replayed_sim_states_reproduce_observations_and_dynamics():
         np.testing.assert_allclose(obs["state"], episode.states[t + 1], atol=1e-6)
     with pytest.raises(ValueError, match=r"metaworld/sawyer/pick-place-v3: sim state has shape"):
         replay.set_sim_state(episode.sim_states[0][:-1])
+    bad = episode.sim_states[0].copy()
+    n = replay.unwrapped._mj_state_size
+    bad[n + 3 : n + 5] = bad[n : n + 2]  # goal on the puck: pick-place redraws such placements
+    with pytest.raises(ValueError, match="placement rules"):
+        replay.set_sim_state(bad)
     env.close()
     replay.close()
 
