@@ -28,7 +28,7 @@ import envs  # noqa: E402
 import envs.pybullet as pbf  # noqa: E402
 
 TASK = "place-cube"
-BLOCKS = 5
+BLOCKS = 6
 
 
 class RawScene:
@@ -143,9 +143,11 @@ def measure(steps: int, render: bool, arm: str = "panda", size: int = 64) -> dic
     env, raw = farm_env(arm, steps, render, size), RawScene(pbf.ARMS[arm], size)
     raw.start_like(env)
     totals = {"farm": np.zeros(2), "native": np.zeros(2)}
-    for idx in np.array_split(np.arange(steps), BLOCKS):
-        totals["farm"] += _timed(lambda: [env.step(actions[i]) for i in idx])
-        totals["native"] += _timed(lambda: [raw.step(*targets[i], render) for i in idx])
+    runs = {"farm": lambda idx: [env.step(actions[i]) for i in idx],
+            "native": lambda idx: [raw.step(*targets[i], render) for i in idx]}
+    for k, idx in enumerate(np.array_split(np.arange(steps), BLOCKS)):
+        for name in sorted(runs, reverse=k % 2 == 1):  # alternate which goes first
+            totals[name] += _timed(lambda: runs[name](idx))
     env.close()
     raw.close()
     return _report(arm, steps, render, size, totals)
