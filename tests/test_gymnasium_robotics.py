@@ -14,6 +14,7 @@ def test_family_registers_fetch_and_adroit_tasks():
     assert set(FAMILY) >= {f"gymnasium/fetch/{t}" for t in ("reach", "push", "pick-and-place", "slide")}
     assert set(FAMILY) >= {f"gymnasium/adroit/{t}" for t in ("door", "hammer", "pen", "relocate")}
     assert envs.spec("gymnasium/adroit/door").embodiment.robot_model == "adroit"
+    assert "gymnasium/pusht/push-t" in FAMILY
     assert envs.spec("gymnasium/fetch/push").embodiment.action_space_kind == "ee_delta_pos+gripper"
 
 
@@ -22,13 +23,15 @@ def test_env_passes_check(env_id):
     assert envs.check(envs.make(env_id, image_size=32), steps=3)[-1] == "close_releases_renderer"
 
 
-@pytest.mark.parametrize("env_id", ["gymnasium/fetch/pick-and-place", "gymnasium/adroit/hammer"])
+@pytest.mark.parametrize("env_id", ["gymnasium/fetch/pick-and-place", "gymnasium/adroit/hammer",
+                                    "gymnasium/pusht/push-t"])
 def test_restored_state_steps_exactly_like_the_original(env_id):
     env = envs.make(env_id, render_images=False)
     base = env.unwrapped
     env.reset(seed=11)
     rng = np.random.default_rng(0)
-    actions = rng.uniform(-1, 1, (8,) + env.action_space.shape).astype(np.float32)
+    actions = rng.uniform(env.action_space.low, env.action_space.high, (8,) + env.action_space.shape)
+    actions = actions.astype(np.float32)
     for a in actions[:4]:
         env.step(a)
     saved = base.get_sim_state()
