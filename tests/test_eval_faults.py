@@ -120,7 +120,7 @@ def test_nan_and_misshaped_actions_end_only_their_episode(ray_local, tmp_path):
     assert by_seed[0].status == OK and by_seed[3].status == OK and by_seed[0].success
 
 
-def test_bad_requests_fail_before_any_rollout(tmp_path):
+def test_bad_requests_fail_before_any_rollout(tmp_path, monkeypatch):
     import envs._template.template  # noqa: F401
 
     def plan(**kw):
@@ -133,6 +133,9 @@ def test_bad_requests_fail_before_any_rollout(tmp_path):
         plan(policies=["expret"])
     with pytest.raises(ValueError, match="--episodes must be an integer >= 1"):
         plan(episodes=0)
+    from envs.registry import _REGISTRY
+
+    monkeypatch.setattr("envs.registry._REGISTRY", dict(_REGISTRY))  # the env below is this test's only
     envs.register(replace(PLANAR2, sim="noexpert"), TASKS, requires=("mujoco",))(Planar2Env)
     with pytest.raises(PolicyMismatch, match="no scripted expert covers env 'noexpert/planar2/reach'"):
         plan(envs=["noexpert/planar2/reach"])
