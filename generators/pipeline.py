@@ -191,13 +191,16 @@ def generate(
     in_flight_per_worker: int = 2,
     on_commit: Callable[[EnvGeneration], None] | None = None,
     on_pool: Callable[[Any], None] | None = None,
+    pool=None,
 ) -> GenerationSummary:
     """Generate every plan's dataset under `out` (see the module docstring).
 
     `on_commit(generation)` runs after each committed result and `on_pool(pool)` once the workers
     exist (hooks for progress reporting and for tests that interrupt or kill workers mid-run).
+    `pool`: an existing WorkerPool to run on (kept open); by default one of `workers` actors is
+    started on a local Ray (or `address`) and closed at the end.
     """
-    from generators.scheduling import WorkerPool, ray_session, run_episodes
+    from generators.scheduling import WorkerPool, ray_session
 
     start = time.perf_counter()
     out = Path(out)
@@ -209,16 +212,15 @@ def generate(
     pending = [g for g in generations if not g.done]
     stats = None
     try:
-        if pending:
+        if pending and pool is not None:
+            stats = _run(pool, pending, on_pool, on_commit, in_flight_per_worker)
+        elif pending:
             with ray_session(address, workers):
-                pool = WorkerPool(min(workers, _attempts_left(pending)), cache_size=2)
+                own_pool = WorkerPool(min(workers, _attempts_left(pending)), cache_size=2)
                 try:
-                    if on_pool is not None:
-                        on_pool(pool)
-                    stats = run_episodes(pool, MixtureSource(pending, on_commit),
-                                         in_flight_per_worker=in_flight_per_worker)
+                    stats = _run(own_pool, pending, on_pool, on_commit, in_flight_per_worker)
                 finally:
-                    pool.close()
+                    own_pool.close()
     except BaseException:
         for g in generations:
             g.writer.flush()  # keep what was committed; the same command resumes after it
@@ -232,6 +234,14 @@ def generate(
         reruns=len(stats.retried) if stats else 0,
         seconds=time.perf_counter() - start,
     )
+
+
+def _run(pool, pending, on_pool, on_commit, in_flight_per_worker):
+    from generators.scheduling import run_episodes
+
+    if on_pool is not None:
+        on_pool(pool)
+    return run_episodes(pool, MixtureSource(pending, on_commit), in_flight_per_worker=in_flight_per_worker)
 
 
 def _attempts_left(generations: list[EnvGeneration]) -> int:

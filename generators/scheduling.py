@@ -73,7 +73,13 @@ class WorkerPool:
 
         if size < 1:
             raise ValueError(f"--workers must be >= 1, got {size}")
-        self._remote = ray.remote(SimulatorWorker).options(**cluster.actor_options(**actor_overrides))
+        options = cluster.actor_options(**actor_overrides)
+        cpus = ray.cluster_resources().get("CPU", 0)
+        if size * options["num_cpus"] > cpus:
+            # Ray would queue the extra actors forever instead of failing.
+            raise ValueError(f"{size} workers need {size * options['num_cpus']:g} CPUs but the Ray cluster has "
+                             f"{cpus:g}; use --workers {int(cpus // max(options['num_cpus'], 1e-9))} or a bigger cluster")
+        self._remote = ray.remote(SimulatorWorker).options(**options)
         self._cache_size = cache_size
         self.actors = [self._remote.remote(cache_size) for _ in range(size)]
         self.generations = [0] * size

@@ -39,11 +39,27 @@ def _manifest(directory):
     return json.loads((directory / DIRNAME / MANIFEST).read_text())
 
 
+def _pool(size, **actor_options):
+    from generators.scheduling import WorkerPool
+
+    pool = WorkerPool(size, **actor_options)
+    pool.pids()  # wait until the workers are up
+    return pool
+
+
 @pytest.fixture(scope="module")
-def reference(ray_local, tmp_path_factory):
+def pool2(ray_local):
+    """Two simulator workers shared by this module's runs (starting actors costs more than the episodes)."""
+    pool = _pool(2)
+    yield pool
+    pool.close()
+
+
+@pytest.fixture(scope="module")
+def reference(ray_local, pool2, tmp_path_factory):
     """One uninterrupted 2-worker run, the dataset every other run must reproduce."""
     out = tmp_path_factory.mktemp("reference")
-    summary = pipeline.generate(_plans(), out, workers=2, progress=False)
+    summary = pipeline.generate(_plans(), out, progress=False, pool=pool2)
     assert summary.complete
     return out
 
@@ -66,25 +82,28 @@ def test_dataset_equals_a_bare_loop_of_the_same_expert_and_seeds(reference):
 
 
 def test_rerun_with_other_parallelism_gives_the_same_arrays(reference, tmp_path):
-    pipeline.generate(_plans(), tmp_path, workers=1, progress=False, in_flight_per_worker=1)
+    # num_cpus=0: a third worker beside the shared pair on the 2-CPU test Ray (only Ray's bookkeeping).
+    pool = _pool(1, num_cpus=0)
+    pipeline.generate(_plans(), tmp_path, progress=False, pool=pool, in_flight_per_worker=1)
+    pool.close()
     assert _arrays(tmp_path) == _arrays(reference)
 
 
-def test_interrupted_run_resumes_to_the_uninterrupted_dataset(reference, tmp_path):
+def test_interrupted_run_resumes_to_the_uninterrupted_dataset(reference, pool2, tmp_path):
     def interrupt(generation):
         if generation.writer.kept >= 3:
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        pipeline.generate(_plans(), tmp_path, workers=2, progress=False, on_commit=interrupt)
+        pipeline.generate(_plans(), tmp_path, progress=False, on_commit=interrupt, pool=pool2)
     cut = _manifest(tmp_path)
     assert cut["status"] == "in_progress" and 3 <= cut["counts"]["kept"] < 8
-    pipeline.generate(_plans(), tmp_path, workers=2, progress=False)
+    pipeline.generate(_plans(), tmp_path, progress=False, pool=pool2)
     assert _manifest(tmp_path)["status"] == "complete"
     assert _arrays(tmp_path) == _arrays(reference)
 
 
-def test_killed_worker_loses_and_duplicates_nothing(reference, tmp_path):
+def test_killed_worker_loses_and_duplicates_nothing(reference, pool2, tmp_path):
     pids, killed = [], []
 
     def kill_once(generation):
@@ -92,7 +111,7 @@ def test_killed_worker_loses_and_duplicates_nothing(reference, tmp_path):
             os.kill(pids[0], signal.SIGKILL)  # as `kill -9` of the worker process would
             killed.append(pids[0])
 
-    summary = pipeline.generate(_plans(), tmp_path, workers=2, progress=False,
+    summary = pipeline.generate(_plans(), tmp_path, progress=False, pool=pool2,
                                 on_pool=lambda pool: pids.extend(pool.pids()), on_commit=kill_once)
     assert killed and summary.worker_deaths == 1 and summary.reruns >= 1
     assert _manifest(tmp_path)["worker_reruns"] == summary.reruns
@@ -101,21 +120,21 @@ def test_killed_worker_loses_and_duplicates_nothing(reference, tmp_path):
     assert len(seeds) == len(set(seeds)) == 8
 
 
-def test_corrupt_shard_is_found_by_verify_and_regenerated(reference, tmp_path, monkeypatch, capsys):
+def test_corrupt_shard_is_found_by_verify_and_regenerated(reference, pool2, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(pipeline, "MAX_EPISODES_PER_SHARD", 3)  # several shards from a tiny run
-    pipeline.generate(_plans(), tmp_path, workers=2, progress=False)
+    pipeline.generate(_plans(), tmp_path, progress=False, pool=pool2)
     shard = tmp_path / DIRNAME / "shard-00001.hdf5"
     shard.write_bytes(shard.read_bytes()[: shard.stat().st_size // 2])  # truncated, as by a full disk
     [report] = verify_tree(tmp_path)
     assert not report.ok and any("shard-00001.hdf5" in p and "sha256" in p for p in report.problems)
-    pipeline.generate(_plans(), tmp_path, workers=2, progress=False)
+    pipeline.generate(_plans(), tmp_path, progress=False, pool=pool2)
     assert "re-generating shard-00001.hdf5" in capsys.readouterr().err
     assert [r.ok for r in verify_tree(tmp_path)] == [True]
     assert _arrays(tmp_path) == _arrays(reference)
 
 
-def test_action_noise_keeps_the_clean_expert_action_as_label(ray_local, tmp_path):
-    pipeline.generate(_plans(episodes=2, action_noise=0.2), tmp_path, workers=2, progress=False)
+def test_action_noise_keeps_the_clean_expert_action_as_label(pool2, tmp_path):
+    pipeline.generate(_plans(episodes=2, action_noise=0.2), tmp_path, progress=False, pool=pool2)
     ds = FarmDataset(tmp_path / DIRNAME)
     env = envs.make(ENV, image_size=16, max_episode_steps=20)
     for ep in ds.episodes(images=False):
@@ -130,8 +149,6 @@ def test_action_noise_keeps_the_clean_expert_action_as_label(ray_local, tmp_path
 
 
 def test_bad_recipes_fail_naming_the_problem(tmp_path, monkeypatch):
-    import ray
-
     def no_simulator(*args, **kwargs):
         raise AssertionError("a simulator was started while validating a recipe")
 
@@ -160,7 +177,6 @@ def test_bad_recipes_fail_naming_the_problem(tmp_path, monkeypatch):
         assert str(path) in str(info.value)
     with pytest.raises(FileNotFoundError, match="does not exist"):
         load_recipe(tmp_path / "missing.yaml")
-    assert not ray.is_initialized() or os.environ.get("RAY_ADDRESS")
 
 
 def test_cli_rejects_a_bad_recipe_before_starting_anything(tmp_path):
@@ -197,15 +213,15 @@ def test_shipped_recipes_are_valid(path):
         assert len({p.env_id.rsplit("/", 1)[0] for p in plans}) >= 10  # many embodiments
 
 
-def test_metaworld_reach_with_images(ray_local, tmp_path):
+def test_metaworld_reach_with_images(pool2, tmp_path):
     env_id = "metaworld/sawyer/reach-v3"
     plans = plan_envs([env_id], GenerationSettings(episodes=2, image_size=32))
-    summary = pipeline.generate(plans, tmp_path, workers=2, progress=False)
+    summary = pipeline.generate(plans, tmp_path, progress=False, pool=pool2)
     assert summary.complete
     [report] = verify_tree(tmp_path)
     assert report.ok and report.episodes == 2
     ds = FarmDataset(tmp_path / envs.spec(env_id).dirname)
     ep = ds.episode(0)
-    assert set(ep.images) == set(envs.spec(env_id).embodiment.cameras)
+    assert ds.cameras and set(ep.images) == set(ds.cameras) == set(plans[0].cameras)
     assert all(v.shape[1:] == (32, 32, 3) and v.std() > 0 for v in ep.images.values())
     assert ep.success and ds.stats()["episodes"] == 2

@@ -1,0 +1,154 @@
+"""Generation throughput: `farm generate` on 1 and 2 Ray workers against a bare single-process loop.
+
+    .venv/bin/python benchmarks/generation.py [--env metaworld/sawyer/reach-v3] [--episodes 40]
+        [--image-size 64] [--scale-env template/planar2/reach] [--json FILE]
+
+Prints one JSON object, every number measured in this run on this machine:
+- `state_only` and `images`: episodes/s of the bare loop (envs.make + expert + rollout, one process,
+  same seeds), of the farm with 1 and 2 workers (warm workers: actor start-up and env creation are
+  excluded from both sides, HDF5 writing is included on the farm's), their ratios, and the
+  physical bound = cores / CPU seconds per episode of the bare loop (physics + render + expert).
+- `scale`: the farm on 100 and on 2,000 episodes of a fast env: seconds per episode and the
+  driver's resident memory after each, to show both stay flat.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+os.environ.setdefault("FARM_ENV_MODULES", "envs._template.template")
+
+import envs  # noqa: E402
+from generators import pipeline  # noqa: E402
+from generators.experts import expert_for, rollout  # noqa: E402
+from generators.recipe import GenerationSettings, plan_envs  # noqa: E402
+from generators.scheduling import WorkerPool  # noqa: E402
+
+
+def bare_loop(env_id: str, config: dict, seeds: range) -> dict:
+    """Episodes/s and CPU s/episode of one process running the expert on `seeds` (env made beforehand)."""
+    env, expert = envs.make(env_id, **config), expert_for(env_id)
+    rollout(env, expert, seeds[0] + 10_000)  # warm-up: first render, lazy compilation
+    wall, cpu = time.perf_counter(), time.process_time()  # process_time counts llvmpipe's render threads
+    steps = sum(rollout(env, expert, s)[1].steps for s in seeds)
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    env.close()
+    return {"episodes_per_s": len(seeds) / wall, "cpu_s_per_episode": cpu / len(seeds),
+            "steps_per_episode": steps / len(seeds)}
+
+
+def farm_run(plans, pool, out: Path) -> float:
+    """Episodes/s of `generate` on a warm pool (one warm-up episode per worker beforehand)."""
+    start = time.perf_counter()
+    summary = pipeline.generate(plans, out, progress=False, pool=pool)
+    seconds = time.perf_counter() - start
+    kept = sum(m["counts"]["kept"] for m in summary.manifests.values())
+    return kept / seconds
+
+
+def warm(pool, env_id: str, config: dict, tmp: Path) -> None:
+    """Make each worker create the env (and render once) so start-up is not timed."""
+    plans = plan_envs([env_id], _settings(config, len(pool) * 2, seed=50_000))
+    pipeline.generate(plans, tmp / "warm", progress=False, pool=pool)
+
+
+def _settings(config: dict, episodes: int, seed: int = 0) -> GenerationSettings:
+    return GenerationSettings(episodes=episodes, seed=seed, max_attempts=episodes * 4 + 10,
+                              no_images=not config["render_images"], image_size=config["image_size"],
+                              keep_failed=True)  # every attempt kept: the same work as the bare loop
+
+
+def compare(env_id: str, episodes: int, config: dict, tmp: Path) -> dict:
+    """Bare loop vs farm on 1 and 2 workers for one config."""
+    bare = bare_loop(env_id, config, range(episodes))
+    result = {"bare_loop": bare}
+    for workers in (1, 2):
+        pool = WorkerPool(workers)
+        try:
+            warm(pool, env_id, config, tmp / f"w{workers}")
+            plans = plan_envs([env_id], _settings(config, episodes))
+            result[f"farm_{workers}_workers"] = {"episodes_per_s": farm_run(plans, pool, tmp / f"farm{workers}")}
+        finally:
+            pool.close()
+    cores = os.cpu_count() or 1
+    bound = cores / bare["cpu_s_per_episode"]
+    result["bound_episodes_per_s"] = bound
+    result["cores"] = cores
+    b = bare["episodes_per_s"]
+    result["ratios"] = {
+        "farm_1_vs_bare": result["farm_1_workers"]["episodes_per_s"] / b,
+        "farm_2_vs_bare": result["farm_2_workers"]["episodes_per_s"] / b,
+        "farm_2_vs_bound": result["farm_2_workers"]["episodes_per_s"] / bound,
+    }
+    return result
+
+
+def rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def scale(env_id: str, tmp: Path) -> dict:
+    """Seconds per episode and driver memory for 100 and 2,000 episodes on a warm 2-worker pool."""
+    config = envs.resolve_config(envs.spec(env_id), {"render_images": False})
+    pool = WorkerPool(2)
+    out = {}
+    try:
+        warm(pool, env_id, config, tmp / "scale-warm")
+        for n in (100, 2000):
+            plans = plan_envs([env_id], _settings(config, n, seed=1_000_000))
+            rate = farm_run(plans, pool, tmp / f"scale{n}")
+            out[f"{n}_episodes"] = {"s_per_episode": 1.0 / rate, "driver_rss_mb": rss_mb()}
+    finally:
+        pool.close()
+    out["s_per_episode_ratio_2000_vs_100"] = out["2000_episodes"]["s_per_episode"] / out["100_episodes"]["s_per_episode"]
+    out["driver_rss_growth_mb"] = out["2000_episodes"]["driver_rss_mb"] - out["100_episodes"]["driver_rss_mb"]
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--env", default="metaworld/sawyer/reach-v3")
+    parser.add_argument("--episodes", type=int, default=40, help="episodes per measurement")
+    parser.add_argument("--image-size", type=int, default=64)
+    parser.add_argument("--scale-env", default="template/planar2/reach", help="fast env for the 100 vs 2,000 run")
+    parser.add_argument("--skip-scale", action="store_true")
+    parser.add_argument("--json", type=Path, help="also write the JSON here")
+    args = parser.parse_args()
+
+    import cluster
+
+    spec = envs.spec(args.env)
+    cluster.connect(num_cpus=os.cpu_count())
+    report = {"env": args.env, "episodes": args.episodes, "machine": {"cores": os.cpu_count(),
+              "load_avg_at_start": os.getloadavg()}}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        state_cfg = envs.resolve_config(spec, {"render_images": False})
+        report["state_only"] = compare(args.env, args.episodes, state_cfg, tmp / "state")
+        image_cfg = envs.resolve_config(spec, {"image_size": args.image_size})
+        report["images"] = {"image_size": args.image_size, "cameras": image_cfg["cameras"] or list(spec.embodiment.cameras),
+                            **compare(args.env, max(4, args.episodes // 4), image_cfg, tmp / "images")}
+        if not args.skip_scale:
+            report["scale"] = {"env": args.scale_env, **scale(args.scale_env, tmp / "scale")}
+    report["machine"]["load_avg_at_end"] = os.getloadavg()
+    cluster.shutdown()
+    text = json.dumps(report, indent=1)
+    print(text)
+    if args.json:
+        args.json.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
