@@ -109,6 +109,7 @@ class SimulatorWorker:
             actor = self._policy(task, env)
         except Exception as exc:  # env creation failing is a simulator failure: retry elsewhere/later
             return self._outcome(SIM_ERROR, None, 0.0, 0, start, f"env creation: {_describe(exc)}", retryable=True)
+        start = time.perf_counter()  # an episode's wall time is its own, not its env's creation
         episode_return, length, frames = 0.0, 0, []
         try:
             self._enter("reset")

@@ -1,0 +1,171 @@
+"""Episodes/s of `farm eval` against the usual ways to evaluate, same policy, envs, seeds and episodes.
+
+    .venv/bin/python benchmarks/evaluation.py [--env ID] [--episodes N] [--workers W] [--image-size S]
+
+(a) sequential: the official HPT style, one env, one episode after another;
+(b) vector: a Gymnasium AsyncVectorEnv of W envs with the policy batched in the main process, each
+    batch of W episodes running until its slowest one ends (LeRobot's approach);
+(c) bound: cores / CPU time of one episode's steps and renders, measured in (a).
+farm: `evaluation.evaluate` with W simulator workers, timed from its first episode's start to its
+last one's end (Ray and env start-up excluded, as env creation is excluded from (a) and (b)).
+Each runs with one camera rendered every step ("images") and without ("state"). The policy is the
+env's scripted expert, computed beside the env (it reads privileged state) and, for (b), handed to
+the main process in `info`, which batches the actions. Prints one JSON document.
+"""
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def env_config(env_id: str, images: bool, image_size: int) -> dict:
+    import envs
+
+    camera = envs.spec(env_id).embodiment.cameras[0]
+    return {"render_images": images, "image_size": image_size, "cameras": [camera] if images else None}
+
+
+class ExpertInInfo(gym.Wrapper):
+    """Puts the scripted expert's next action in `info`, so a vector env's caller can batch it."""
+
+    def __init__(self, env, env_id: str):
+        from generators.experts import expert_for
+
+        super().__init__(env)
+        self.expert = expert_for(env_id)
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.expert.reset(self.env, seed if seed is not None else 0)
+        info["expert_action"] = np.asarray(self.expert.act(obs, self.env), np.float32)
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info["expert_action"] = np.asarray(self.expert.act(obs, self.env), np.float32)
+        return obs, reward, terminated, truncated, info
+
+
+def make_wrapped(env_id: str, config: dict):
+    import envs
+
+    return ExpertInInfo(envs.make(env_id, **config), env_id)
+
+
+def sequential(env_id: str, config: dict, seeds: list[int]) -> dict:
+    """(a): one env, episodes in sequence; also the CPU time they cost (for the bound)."""
+    env = make_wrapped(env_id, config)
+    env.reset(seed=seeds[0])  # first render/JIT outside the timing, as env creation is
+    steps = successes = 0
+    wall, cpu = time.perf_counter(), time.process_time()  # process time counts llvmpipe's threads too
+    for seed in seeds:
+        obs, info = env.reset(seed=seed)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(info["expert_action"])
+            steps += 1
+            done = terminated or truncated
+        successes += bool(info["success"])
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    env.close()
+    return {"episodes_per_s": len(seeds) / wall, "success_rate": successes / len(seeds), "steps": steps,
+            "cpu_s_per_episode": cpu / len(seeds), "cpu_ms_per_step": 1000 * cpu / steps}
+
+
+def vector(env_id: str, config: dict, seeds: list[int], workers: int) -> dict:
+    """(b): AsyncVectorEnv, batches of `workers` episodes, each until its slowest episode ends."""
+    fns = [functools.partial(make_wrapped, env_id, config) for _ in range(workers)]
+    venv = gym.vector.AsyncVectorEnv(fns, shared_memory=False, context="spawn")
+    venv.reset(seed=seeds[:workers])
+    successes = wasted = 0
+    start = time.perf_counter()
+    for b in range(0, len(seeds), workers):
+        batch = seeds[b:b + workers]
+        obs, info = venv.reset(seed=batch + seeds[: workers - len(batch)])
+        done = np.zeros(workers, bool)
+        success = np.zeros(workers, bool)
+        while not done.all():
+            actions = np.stack(info["expert_action"])  # the batched policy call of the main process
+            obs, _, terminated, truncated, info = venv.step(actions)
+            wasted += int(done.sum())  # finished envs keep stepping until the batch ends
+            success |= np.asarray(info["success"], bool) & ~done
+            done |= terminated | truncated
+        successes += int(success[: len(batch)].sum())
+    wall = time.perf_counter() - start
+    venv.close()
+    return {"episodes_per_s": len(seeds) / wall, "success_rate": successes / len(seeds), "wasted_steps": wasted}
+
+
+def farm(env_id: str, config: dict, seeds: list[int], workers: int, render_threads: int | None) -> dict:
+    """`farm eval`'s scheduler on the same episodes."""
+    from evaluation import EvalConfig, evaluate
+
+    with tempfile.TemporaryDirectory() as out:
+        summary = evaluate(EvalConfig(policies=["expert"], envs=[env_id], out=out, episodes=len(seeds),
+                                      workers=workers, base_seed=seeds[0], image_size=config["image_size"],
+                                      render_images=config["render_images"], render_threads=render_threads),
+                           progress_stream=open(os.devnull, "w"))
+    records = summary.records
+    first_start = min(r.finished_at - r.wall_time_s for r in records)
+    window = max(r.finished_at for r in records) - first_start
+    return {"episodes_per_s": len(records) / window, "success_rate": sum(bool(r.success) for r in records) / len(records),
+            "render_threads": render_threads}
+
+
+def measure(env_id: str, images: bool, args) -> dict:
+    config = env_config(env_id, images, args.image_size)
+    seeds = list(range(args.seed, args.seed + args.episodes))
+    a = sequential(env_id, config, seeds)
+    b = vector(env_id, config, seeds, args.workers)
+    farms = [farm(env_id, config, seeds, args.workers, t) for t in ([None, 1] if images else [None])]
+    best = max(farms, key=lambda f: f["episodes_per_s"])
+    cores = len(os.sched_getaffinity(0))
+    bound = cores / a["cpu_s_per_episode"]
+    return {
+        "sequential": a, "vector": b, "farm": farms,
+        "bound_episodes_per_s": bound,
+        "vector_vs_sequential": b["episodes_per_s"] / a["episodes_per_s"],
+        "farm_vs_vector": best["episodes_per_s"] / b["episodes_per_s"],
+        "farm_vs_bound": best["episodes_per_s"] / bound,
+        "vector_vs_bound": b["episodes_per_s"] / bound,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--env", default="metaworld/sawyer/reach-v3")
+    parser.add_argument("--episodes", type=int, default=8)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--image-size", type=int, default=128)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--modes", nargs="+", default=["images", "state"], choices=["images", "state"])
+    args = parser.parse_args()
+    import cluster
+
+    cluster.connect(num_cpus=args.workers)
+    started = time.time()
+    result = {"benchmark": "evaluation", "env": args.env, "episodes": args.episodes, "workers": args.workers,
+              "image_size": args.image_size, "cores": len(os.sched_getaffinity(0)),
+              "load_avg_before": os.getloadavg()}
+    for mode in args.modes:
+        result[mode] = measure(args.env, mode == "images", args)
+    result["load_avg_after"] = os.getloadavg()
+    result["wall_s"] = time.time() - started
+    cluster.shutdown()
+    print(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
