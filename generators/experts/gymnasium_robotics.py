@@ -5,8 +5,8 @@ They read privileged positions from the env (`gripper_position`, `object_positio
 closed-loop state machine whose phase is recomputed from the scene every step, so a slipped block is
 approached again instead of being chased blindly.
 
-Adroit (`gymnasium/adroit/*`) has no expert: no scripted policy exists for the 24-DoF hand, and the
-D4RL/Minari human demonstrations cannot be downloaded here.
+Adroit (`gymnasium/adroit/*`) and Push-T (`gymnasium/pusht/push-t`) have no expert: no scripted
+policy exists for them, and their human demonstrations (D4RL/Minari, LeRobot) cannot be downloaded here.
 """
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ def move_toward(gripper: np.ndarray, target: np.ndarray, gripper_cmd: float, gai
 
 
 class FetchExpert(ExpertPolicy):
-    """Common state of the Fetch experts."""
+    """Reads the scene's privileged positions; each task's `plan` turns them into an action."""
 
     version = "1"
 
@@ -103,6 +103,7 @@ class FetchPickAndPlaceExpert(FetchExpert):
 
     name = "fetch-pick-and-place-scripted"
     hover = 0.08
+    _closing_steps = 0  # steps since the fingers were told to close
 
     def reset(self, env, seed: int) -> None:
         self._closing_steps = 0
@@ -136,7 +137,7 @@ class FetchSlideExpert(FetchPushExpert):
     name = "fetch-slide-scripted"
     behind = 0.025 + 0.03  # puck radius + clearance
     deceleration = 0.7  # m/s^2
-    lag_gain = 1.6  # the gripper reaches about 1/1.3 of the commanded speed
+    lag_gain = 1.6  # the gripper reaches about 1/1.6 of the commanded speed when it meets the puck
     run_ahead = 0.4  # metres the puck may slide ahead of the gripper and still count as pushed
 
     def push(self, gripper, block, goal, direction) -> np.ndarray:
