@@ -132,6 +132,7 @@ class GymnasiumRoboticsEnv(FarmEnv):
     views: dict[str, Any] = {}
 
     def _setup(self) -> None:
+        reward_kwargs = self._reward_kwargs()  # a bad value fails before the simulator is imported
         import gymnasium
         import mujoco
 
@@ -143,7 +144,7 @@ class GymnasiumRoboticsEnv(FarmEnv):
 
             gymnasium.register_envs(gymnasium_robotics)
             self.sim_env = gymnasium.make(self.env_spec.task.options["gym_id"], disable_env_checker=True,
-                                          **self._reward_kwargs()).unwrapped
+                                          **reward_kwargs).unwrapped
         self._mj = mujoco
         self.model, self.data = self.sim_env.model, self.sim_env.data
         self._renderer = (

@@ -93,8 +93,22 @@ def test_bad_reward_type_names_the_env_and_the_choices():
         envs.make("gymnasium/fetch/reach", reward_type="dens")
 
 
-def test_adroit_has_no_expert():
-    assert not has_expert("gymnasium/adroit/door")
+def test_reward_type_selects_the_native_reward():
+    zero = np.zeros(4, np.float32)
+    dense = envs.make("gymnasium/fetch/reach", render_images=False, reward_type="dense")
+    dense.reset(seed=0)
+    _, reward, _, _, info = dense.step(zero)
+    assert reward == pytest.approx(-info["goal_distance"], abs=1e-6)
+    sparse = envs.make("gymnasium/fetch/reach", render_images=False)
+    sparse.reset(seed=0)
+    assert sparse.step(zero)[1] in (-1.0, 0.0)
+    dense.close()
+    sparse.close()
+
+
+def test_adroit_and_pusht_have_no_expert():
+    assert not has_expert("gymnasium/pusht/push-t")
+    assert not any(has_expert(f"gymnasium/adroit/{t}") for t in ("door", "hammer", "pen", "relocate"))
 
 
 @pytest.mark.parametrize("task", ["reach", "push", "pick-and-place"])
