@@ -172,28 +172,43 @@ class RobosuiteEnv(FarmEnv):
 
     # ---- simulator state -----------------------------------------------------------------------
     def get_sim_state(self) -> np.ndarray:
-        """MuJoCo (time, qpos, qvel), the gripper's accumulated command, and the reset-placed bodies."""
+        """MuJoCo (time, qpos, qvel), the controller state that shapes the next torques, reset-placed bodies.
+
+        Controller state: the gripper's accumulated command and the arm's nullspace posture (OSC
+        pulls toward the joints it was reset at, which the episode seed set).
+        """
         model = self.rs.sim.model
         command = np.broadcast_to(np.atleast_1d(self.gripper.current_action), (self._gripper_command_dim,))
+        posture = self._arm_controller.initial_joint
         bodies = [np.concatenate([model.body_pos[b], model.body_quat[b]]) for b in self._placed_bodies]
-        return np.concatenate([self.rs.sim.get_state().flatten(), command, *bodies]).astype(np.float64)
+        return np.concatenate([self.rs.sim.get_state().flatten(), command, posture, *bodies]).astype(np.float64)
 
     def set_sim_state(self, state: np.ndarray) -> None:
         state = np.asarray(state, dtype=np.float64)
         sim = self.rs.sim
-        n_mj = 1 + sim.model.nq + sim.model.nv
-        expected = n_mj + self._gripper_command_dim + 7 * len(self._placed_bodies)
+        n_mj, n_cmd = 1 + sim.model.nq + sim.model.nv, self._gripper_command_dim
+        n_posture = len(self._arm_controller.initial_joint)
+        expected = n_mj + n_cmd + n_posture + 7 * len(self._placed_bodies)
         if state.shape != (expected,):
             raise ValueError(f"{self.env_spec.id}: sim state has shape {state.shape}, expected ({expected},)")
         sim.set_state_from_flattened(state[:n_mj])
-        self.gripper.current_action = state[n_mj : n_mj + self._gripper_command_dim].copy()
-        offset = n_mj + self._gripper_command_dim
+        self.gripper.current_action = state[n_mj : n_mj + n_cmd].copy()
+        self._arm_controller.initial_joint = state[n_mj + n_cmd : n_mj + n_cmd + n_posture].copy()
+        offset = n_mj + n_cmd + n_posture
         for i, body in enumerate(self._placed_bodies):
             pose = state[offset + 7 * i : offset + 7 * (i + 1)]
             sim.model.body_pos[body], sim.model.body_quat[body] = pose[:3], pose[3:]
         sim.forward()
+        # Controllers cache the eef pose they compute deltas from and skip refreshing it until they
+        # have run once; a restored state must not be driven relative to the pose before it.
+        for controller in self.robot.part_controllers.values():
+            controller.update(force=True)
 
     # ---- lifecycle -----------------------------------------------------------------------------
+    @property
+    def _arm_controller(self):
+        return self.robot.part_controllers["right"]
+
     @property
     def renderer_open(self) -> bool:
         sim = getattr(self.rs, "sim", None) if getattr(self, "rs", None) is not None else None

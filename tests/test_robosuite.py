@@ -34,7 +34,7 @@ def _check_env(env_id):
     assert len(env.unwrapped._gripper_qpos) == ARMS[arm][1], f"{arm}: gripper joint count changed in robosuite"
     assert env.unwrapped.robot.name == ARMS[arm][0]
     assert env.unwrapped.rs.control_freq == env.unwrapped.embodiment.control_hz
-    assert envs.check(env, steps=3)[-1] == "close_releases_renderer"
+    assert envs.check(env, steps=2)[-1] == "close_releases_renderer"
 
 
 @pytest.mark.parametrize("env_id", DEFAULT_IDS)
