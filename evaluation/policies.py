@@ -6,6 +6,7 @@ the steps of every env currently running it (evaluation/policy_server.py).
 """
 from __future__ import annotations
 
+import difflib
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,9 +52,11 @@ def parse_policy(text: str) -> PolicyRef:
         return PolicyRef(name=text, kind=text)
     path = Path(text).expanduser()
     if not path.is_dir() or not (path / "config.json").exists():
+        close = difflib.get_close_matches(text, [EXPERT, RANDOM], n=1, cutoff=0.6)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
         raise FileNotFoundError(
             f"policy {text!r} is neither 'expert', 'random' nor a checkpoint directory with config.json "
-            "(e.g. the --out of `farm train`)"
+            f"(e.g. the --out of `farm train`){hint}"
         )
     return load_checkpoint_ref(path)
 

@@ -129,7 +129,7 @@ def test_bad_requests_fail_before_any_rollout(tmp_path, monkeypatch):
 
     with pytest.raises(KeyError, match="did you mean 'template/planar2/reach'"):
         plan(envs=["template/planar2/rech"])
-    with pytest.raises(FileNotFoundError, match="neither 'expert', 'random' nor a checkpoint"):
+    with pytest.raises(FileNotFoundError, match="neither 'expert', 'random' nor a checkpoint.*did you mean 'expert'"):
         plan(policies=["expret"])
     with pytest.raises(ValueError, match="--episodes must be an integer >= 1"):
         plan(episodes=0)
