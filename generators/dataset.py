@@ -215,6 +215,14 @@ class FarmDataset:
         with h5py.File(self.directory / file, "r") as f:
             return read_episode(f["data"][key], images=images)
 
+    def state_actions(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """(obs/state, actions) of every episode in order, reading nothing else (cheap statistics)."""
+        for file in dict.fromkeys(f for f, _ in self._index):
+            with h5py.File(self.directory / file, "r") as f:
+                for key in demo_keys(f["data"]):
+                    group = f["data"][key]
+                    yield group["obs"]["state"][()], group["actions"][()]
+
     def episodes(self, images: bool = True) -> Iterator[Episode]:
         current, handle = None, None
         try:
@@ -231,11 +239,16 @@ class FarmDataset:
 
 def compute_stats(episodes: list[Episode] | Iterator[Episode]) -> dict[str, Any]:
     """Per-dimension statistics of state and action over every step of every episode."""
+    return compute_stats_from_arrays((ep.states, ep.actions) for ep in episodes)
+
+
+def compute_stats_from_arrays(pairs: Iterator[tuple[np.ndarray, np.ndarray]]) -> dict[str, Any]:
+    """`compute_stats` from (states, actions) pairs, one per episode (see FarmDataset.state_actions)."""
     states, actions, lengths = [], [], []
-    for ep in episodes:
-        states.append(np.asarray(ep.states, np.float64))
-        actions.append(np.asarray(ep.actions, np.float64))
-        lengths.append(ep.num_samples)
+    for ep_states, ep_actions in pairs:
+        states.append(np.asarray(ep_states, np.float64))
+        actions.append(np.asarray(ep_actions, np.float64))
+        lengths.append(len(ep_actions))
     if not states:
         raise DatasetError("no episodes to compute statistics from")
 
@@ -456,7 +469,7 @@ class DatasetWriter:
         self.flush()
         m = self.manifest
         if m["counts"]["kept"] > 0:
-            write_json_atomic(self.directory / STATS, compute_stats(FarmDataset(self.directory).episodes(images=False)))
+            write_json_atomic(self.directory / STATS, compute_stats_from_arrays(FarmDataset(self.directory).state_actions()))
         if m["counts"]["kept"] >= m["target_episodes"]:
             m["status"] = "complete"
         elif self.exhausted:
