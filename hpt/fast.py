@@ -1,6 +1,6 @@
 """Optimised inference for closed-loop rollouts: the policy's predict, traced or compiled per input shape.
 
-"trace" (TorchScript trace + freeze) builds in about a second and removes most per-op Python
+"trace" (TorchScript trace, frozen and optimised for inference) builds in about a second and removes most per-op Python
 overhead, which dominates small batches on CPU; "compile" (torch.compile) fuses kernels further but
 takes minutes to build on a small CPU, so it pays off on GPUs and long evaluations. Every optimised
 function is checked against the eager output once; on any failure it falls back to eager, so an
@@ -58,7 +58,8 @@ class FastInference:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # TorchScript's deprecation notices
                 if self.mode == "trace":
-                    fn = torch.jit.freeze(torch.jit.trace(module, args, check_trace=False))
+                    # optimize_for_inference freezes the weights and moves linears to fused oneDNN kernels.
+                    fn = torch.jit.optimize_for_inference(torch.jit.trace(module, args, check_trace=False))
                 else:
                     fn = torch.compile(module, dynamic=False)
                 got, want = fn(*args), module(*args)
