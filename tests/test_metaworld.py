@@ -204,6 +204,22 @@ def test_expert_succeeds(env_id):
     env.close()
 
 
+def test_corrected_stick_pull_expert_succeeds_where_metaworld_s_policy_misses():
+    from metaworld.policies import ENV_POLICY_MAP
+
+    from generators.experts.base import expert_for, rollout
+
+    env_id = PREFIX + "stick-pull-v3"
+    env = envs.make(env_id, render_images=False)
+    corrected = expert_for(env_id)
+    original = expert_for(env_id)
+    original._policy = ENV_POLICY_MAP["stick-pull-v3"]()
+    for seed in (52, 59):  # the handle ends 12.1 cm from the goal under the original policy
+        assert not rollout(env, original, seed, record=False)[1].success
+        assert rollout(env, corrected, seed, record=False)[1].success
+    env.close()
+
+
 def test_expert_names_a_missing_policy():
     from generators.experts.metaworld import MetaWorldExpert
 
