@@ -63,7 +63,7 @@ class EnvGeneration:
         )
         self._next = self.writer.next_attempt
         self._in_flight: set[int] = set()
-        self._successes_waiting: set[int] = set()  # received, successful, not yet committed
+        self._kept_waiting: set[int] = set()  # received, to be kept, not yet committed
         self.errors: list[str] = []
         self.reruns = 0
         self._started = time.perf_counter()
@@ -79,7 +79,7 @@ class EnvGeneration:
         w = self.writer
         if w.done or self._next >= self.plan.max_attempts:
             return False
-        waiting = sum(1 for i in self._successes_waiting if i >= w.next_attempt)
+        waiting = sum(1 for i in self._kept_waiting if i >= w.next_attempt)
         return w.kept + waiting + len(self._in_flight) < self.plan.episodes
 
     def next_job(self) -> EpisodeJob:
@@ -98,8 +98,8 @@ class EnvGeneration:
         if self.writer.done:
             return  # an attempt started speculatively before the target was met
         keep = outcome.episode is not None and (outcome.result.success or self.plan.keep_failed)
-        if keep and outcome.result.success:
-            self._successes_waiting.add(index)
+        if keep:
+            self._kept_waiting.add(index)
         self.writer.add(index, outcome.episode if keep else None)
         self._show()
 

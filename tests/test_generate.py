@@ -225,3 +225,18 @@ def test_metaworld_reach_with_images(pool2, tmp_path):
     assert ds.cameras and set(ep.images) == set(ds.cameras) == set(plans[0].cameras)
     assert all(v.shape[1:] == (32, 32, 3) and v.std() > 0 for v in ep.images.values())
     assert ep.success and ds.stats()["episodes"] == 2
+
+
+def test_an_env_whose_episodes_all_raise_stops_with_the_error(tmp_path):
+    from generators.actors import SimulatorWorker
+
+    worker = SimulatorWorker()  # in-process: the same code a Ray actor runs
+    [plan] = _plans()
+    generation = pipeline.EnvGeneration(plan, tmp_path, progress=False)
+    broken = {**plan.config, "image_size": 3}  # rejected by envs.make inside the worker
+    with pytest.raises(pipeline.GenerationError, match=r"template/planar2/reach: its first 3 episodes raised.*image_size"):
+        for _ in range(3):
+            job = generation.next_job()
+            outcome = worker.run_episode(type(job)(job.env_id, broken, job.seed, tag=job.tag))
+            assert outcome.failed_with_error and outcome.episode is None
+            generation.commit(outcome)

@@ -31,7 +31,8 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from generators import recipe
-    from generators.pipeline import generate
+    from generators.pipeline import GenerationError, generate
+    from generators.scheduling import EpisodeLost
 
     plans = _plans(args, recipe)  # every check happens here, before Ray or any simulator starts
     if args.workers < 1:
@@ -39,8 +40,13 @@ def run(args) -> int:
     total = sum(p.episodes for p in plans)
     print(f"generating {total} episodes over {len(plans)} env(s) with {args.workers} worker(s) into {args.out}",
           file=sys.stderr)
-    summary = generate(plans, args.out, workers=args.workers, address=args.address,
-                       progress=not args.no_progress)
+    try:
+        summary = generate(plans, args.out, workers=args.workers, address=args.address,
+                           progress=not args.no_progress)
+    except (GenerationError, EpisodeLost) as exc:
+        # What was committed is kept; the message names the env and the failing episode.
+        print(f"farm generate: error: {exc}", file=sys.stderr)
+        return 1
     _print_summary(summary, args.out)
     return 0 if summary.complete else 1
 
