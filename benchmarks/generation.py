@@ -4,9 +4,10 @@
         [--image-size 64] [--scale-env template/planar2/reach] [--json FILE]
 
 Prints one JSON object, every number measured in this run on this machine:
-- `state_only` and `images`: episodes/s of the bare loop (envs.make + expert + rollout, one process,
-  same seeds), of the farm with 1 and 2 workers (warm workers: actor start-up and env creation are
-  excluded from both sides, HDF5 writing is included on the farm's), their ratios, and the
+- `state_only` and `images` (best of --repeats interleaved rounds): episodes/s of the bare loop
+  (envs.make + expert + rollout, one process, same seeds), of the farm with 1 and 2 workers (warm
+  workers: actor start-up and env creation are excluded from both sides, HDF5 writing is included on
+  the farm's), their ratios, and the
   physical bound = cores / CPU seconds per episode of the bare loop (physics + render + expert).
 - `scale`: the farm on 100 and on 2,000 episodes of a fast env: seconds per episode and the
   driver's resident memory after each, to show both stay flat.
@@ -65,18 +66,27 @@ def _settings(config: dict, episodes: int, seed: int = 0) -> GenerationSettings:
                               keep_failed=True)  # every attempt kept: the same work as the bare loop
 
 
-def compare(env_id: str, episodes: int, config: dict, tmp: Path) -> dict:
-    """Bare loop vs farm on 1 and 2 workers for one config."""
-    bare = bare_loop(env_id, config, range(episodes))
-    result = {"bare_loop": bare}
-    for workers in (1, 2):
-        pool = WorkerPool(workers)
-        try:
-            warm(pool, env_id, config, tmp / f"w{workers}")
-            plans = plan_envs([env_id], _settings(config, episodes))
-            result[f"farm_{workers}_workers"] = {"episodes_per_s": farm_run(plans, pool, tmp / f"farm{workers}")}
-        finally:
+def compare(env_id: str, episodes: int, config: dict, tmp: Path, repeats: int) -> dict:
+    """Bare loop vs farm on 1 and 2 workers for one config; the best of `repeats` rounds of each,
+    interleaved, so that load from other processes on the machine disturbs every side alike."""
+    pools = {w: WorkerPool(w) for w in (1, 2)}
+    best: dict[str, dict] = {}
+    try:
+        for w, pool in pools.items():
+            warm(pool, env_id, config, tmp / f"w{w}")
+        for r in range(repeats):
+            runs = {"bare_loop": bare_loop(env_id, config, range(episodes))}
+            for w, pool in pools.items():
+                plans = plan_envs([env_id], _settings(config, episodes))
+                runs[f"farm_{w}_workers"] = {"episodes_per_s": farm_run(plans, pool, tmp / f"farm{w}-{r}")}
+            for key, run in runs.items():
+                if key not in best or run["episodes_per_s"] > best[key]["episodes_per_s"]:
+                    best[key] = run
+    finally:
+        for pool in pools.values():
             pool.close()
+    bare = best["bare_loop"]
+    result = {**best, "repeats": repeats}
     cores = os.cpu_count() or 1
     bound = cores / bare["cpu_s_per_episode"]
     result["bound_episodes_per_s"] = bound
@@ -122,6 +132,7 @@ def main() -> int:
     parser.add_argument("--episodes", type=int, default=40, help="episodes per measurement")
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--scale-env", default="template/planar2/reach", help="fast env for the 100 vs 2,000 run")
+    parser.add_argument("--repeats", type=int, default=2, help="rounds per measurement; the best is reported")
     parser.add_argument("--skip-scale", action="store_true")
     parser.add_argument("--json", type=Path, help="also write the JSON here")
     args = parser.parse_args()
@@ -129,16 +140,18 @@ def main() -> int:
     import cluster
 
     spec = envs.spec(args.env)
-    cluster.connect(num_cpus=os.cpu_count())
+    # One CPU more than the machine has: the 1- and 2-worker pools live side by side (each warmed once)
+    # but only one of them runs at a time.
+    cluster.connect(num_cpus=(os.cpu_count() or 1) + 1)
     report = {"env": args.env, "episodes": args.episodes, "machine": {"cores": os.cpu_count(),
               "load_avg_at_start": os.getloadavg()}}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         state_cfg = envs.resolve_config(spec, {"render_images": False})
-        report["state_only"] = compare(args.env, args.episodes, state_cfg, tmp / "state")
+        report["state_only"] = compare(args.env, args.episodes, state_cfg, tmp / "state", args.repeats)
         image_cfg = envs.resolve_config(spec, {"image_size": args.image_size})
         report["images"] = {"image_size": args.image_size, "cameras": image_cfg["cameras"] or list(spec.embodiment.cameras),
-                            **compare(args.env, max(4, args.episodes // 4), image_cfg, tmp / "images")}
+                            **compare(args.env, max(4, args.episodes // 4), image_cfg, tmp / "images", args.repeats)}
         if not args.skip_scale:
             report["scale"] = {"env": args.scale_env, **scale(args.scale_env, tmp / "scale")}
     report["machine"]["load_avg_at_end"] = os.getloadavg()

@@ -153,6 +153,7 @@ def render_docs(source_dir: Path, out: Path) -> Path:
         "",
         "Each env's scripted expert, state-only, on seeds 0..N-1 (`farm experts --env ID --seeds N`).",
         "Regenerate this page with `farm experts --render-docs` after updating docs/expert-success/*.json.",
+        "s/episode is the wall time of one episode inside a worker, on the machine that measured it.",
         "",
     ]
     if not files:

@@ -219,13 +219,13 @@ def generate(
                 own_pool = WorkerPool(min(workers, _attempts_left(pending)), cache_size=2)
                 try:
                     stats = _run(own_pool, pending, on_pool, on_commit, in_flight_per_worker)
-                finally:
-                    own_pool.close()
+                except BaseException:
+                    _flush(generations)  # first, so a second Ctrl-C cannot lose committed episodes
+                    own_pool.close(graceful=False)
+                    raise
+                own_pool.close()
     except BaseException:
-        for g in generations:
-            g.writer.flush()  # keep what was committed; the same command resumes after it
-            if g.progress is not None:
-                g.progress.close()
+        _flush(generations)
         raise
     manifests = {g.plan.env_id: g.finish() for g in generations}
     return GenerationSummary(
@@ -234,6 +234,14 @@ def generate(
         reruns=len(stats.retried) if stats else 0,
         seconds=time.perf_counter() - start,
     )
+
+
+def _flush(generations: list[EnvGeneration]) -> None:
+    """Keep what was committed (the same command resumes after it) and close the progress bars."""
+    for g in generations:
+        g.writer.flush()
+        if g.progress is not None:
+            g.progress.close()
 
 
 def _run(pool, pending, on_pool, on_commit, in_flight_per_worker):

@@ -104,14 +104,16 @@ class WorkerPool:
 
         return ray.get([a.pid.remote() for a in self.actors])
 
-    def close(self) -> None:
-        """Close the simulators, then end the actors."""
+    def close(self, graceful: bool = True) -> None:
+        """Close the simulators (unless not `graceful`: after Ctrl-C nobody waits for episodes in
+        flight to finish first), then end the actors."""
         import ray
 
-        try:
-            ray.get([a.close.remote() for a in self.actors], timeout=30)
-        except Exception:  # a dead or stuck worker is killed below regardless
-            pass
+        if graceful:
+            try:
+                ray.get([a.close.remote() for a in self.actors], timeout=30)
+            except Exception:  # a dead or stuck worker is killed below regardless
+                pass
         for actor in self.actors:
             try:
                 ray.kill(actor, no_restart=True)
