@@ -37,12 +37,14 @@ def test_every_metaworld_v3_task_is_registered_with_a_policy():
 def test_registration_works_without_metaworld_or_mujoco():
     code = (
         "import sys; sys.modules['metaworld'] = None; sys.modules['mujoco'] = None\n"
-        "import envs.metaworld, envs\n"
-        "ids = [s.id for s in envs.all_specs() if s.sim == 'metaworld']\n"
-        "assert len(ids) == 50, ids\n"
+        "import envs.metaworld\n"
+        "from envs.registry import _REGISTRY\n"
+        "specs = [s for s in _REGISTRY.values() if s.sim == 'metaworld']\n"
+        "assert len(specs) == 50 and all(s.requires == ('metaworld', 'mujoco') for s in specs)\n"
         "assert sys.modules['metaworld'] is None and sys.modules['mujoco'] is None\n"
     )
-    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
 
 
 @pytest.mark.parametrize("env_id", ALL_IDS)
