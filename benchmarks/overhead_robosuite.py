@@ -2,8 +2,9 @@
 
     .venv/bin/python benchmarks/overhead_robosuite.py --steps 300 [--render] [--env robosuite/panda/Lift]
 
-Both envs run in this process, one after the other, on the same seeded random actions; the farm env
-is timed first and last around the raw run so a drifting machine load shows up as a spread. With
+Both envs run in this process, alternating `repeats` times on the same seeded random actions; each
+side keeps its best run. Throughput is given in wall time and in this process's CPU time; the
+overhead uses CPU time, which other programs on a shared machine disturb far less than wall time. With
 --render both render the same two cameras at the same size (robosuite through its camera
 observations, the farm env through its image observations). Goal: overhead (1 - farm/native steps/s) < 10%.
 """
@@ -27,19 +28,24 @@ def _actions(steps: int) -> np.ndarray:
     return np.random.default_rng(0).uniform(-1, 1, (steps, 7)).astype(np.float32)
 
 
-def _time_farm(env_id: str, actions: np.ndarray, render: bool, size: int) -> float:
+def _timed(step, actions: np.ndarray) -> tuple[float, float]:
+    """(wall s, CPU s) for stepping through `actions`."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    for a in actions:
+        step(a)
+    return time.perf_counter() - wall, time.process_time() - cpu
+
+
+def _time_farm(env_id: str, actions: np.ndarray, render: bool, size: int) -> tuple[float, float]:
     env = envs.make(env_id, render_images=render, image_size=size, terminate_on_success=False,
                     max_episode_steps=len(actions) + 1)
     env.reset(seed=0)
-    start = time.perf_counter()
-    for a in actions:
-        env.step(a)
-    elapsed = time.perf_counter() - start
+    elapsed = _timed(env.step, actions)
     env.close()
     return elapsed
 
 
-def _time_raw(env_id: str, actions: np.ndarray, render: bool, size: int) -> float:
+def _time_raw(env_id: str, actions: np.ndarray, render: bool, size: int) -> tuple[float, float]:
     import robosuite
 
     spec = envs.spec(env_id)
@@ -54,36 +60,41 @@ def _time_raw(env_id: str, actions: np.ndarray, render: bool, size: int) -> floa
         geom = env.sim.model.geom_name2id(name)
         env.sim.model.geom_contype[geom] = env.sim.model.geom_conaffinity[geom] = 0
     env.reset()
-    start = time.perf_counter()
-    for a in actions:
-        env.step(a.astype(np.float64))
-    elapsed = time.perf_counter() - start
+    elapsed = _timed(lambda a: env.step(a.astype(np.float64)), actions)
     env.close()
     return elapsed
 
 
-def measure(steps: int, render: bool, env_id: str = "robosuite/panda/Lift", size: int = 128) -> dict:
-    """Time `steps` identical actions through the farm env and raw robosuite; overhead = 1 - farm/native steps/s."""
-    if steps <= 0:
-        raise ValueError(f"steps must be a positive int, got {steps!r}")
+def measure(steps: int, render: bool, env_id: str = "robosuite/panda/Lift", size: int = 128,
+            repeats: int = 2) -> dict:
+    """Best of `repeats` alternating runs of `steps` identical actions, farm env vs raw robosuite.
+
+    overhead = 1 - farm/native steps per CPU second (the fraction of native throughput lost).
+    """
+    if steps <= 0 or repeats <= 0:
+        raise ValueError(f"steps and repeats must be positive ints, got {steps!r}, {repeats!r}")
     actions = _actions(steps)
     _time_farm(env_id, actions[: min(steps, 50)], render, size)  # warm-up: numba compiles robosuite's math
-    farm_a = _time_farm(env_id, actions, render, size)
-    raw = _time_raw(env_id, actions, render, size)
-    farm_b = _time_farm(env_id, actions, render, size)
-    farm = min(farm_a, farm_b)
+    farm, native = [], []
+    for _ in range(repeats):
+        farm.append(_time_farm(env_id, actions, render, size))
+        native.append(_time_raw(env_id, actions, render, size))
+    farm_wall, farm_cpu = min(w for w, _ in farm), min(c for _, c in farm)
+    native_wall, native_cpu = min(w for w, _ in native), min(c for _, c in native)
     return {
         "env": env_id,
         "steps": steps,
+        "repeats": repeats,
         "render": render,
         "image_size": size if render else None,
         "cameras": list(CAMERAS) if render else [],
-        "farm_steps_per_s": steps / farm,
-        "native_steps_per_s": steps / raw,
-        "farm_runs_s": [farm_a, farm_b],
-        "native_s": raw,
-        "overhead": 1.0 - raw / farm,  # the fraction of native throughput the wrapper costs
-        "goal": "< 0.10",
+        "farm_steps_per_s": steps / farm_cpu,
+        "native_steps_per_s": steps / native_cpu,
+        "farm_steps_per_wall_s": steps / farm_wall,
+        "native_steps_per_wall_s": steps / native_wall,
+        "overhead": 1.0 - native_cpu / farm_cpu,
+        "overhead_wall": 1.0 - native_wall / farm_wall,
+        "goal": "overhead < 0.10",
     }
 
 
@@ -93,8 +104,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--render", action="store_true")
     parser.add_argument("--env", default="robosuite/panda/Lift")
     parser.add_argument("--image-size", type=int, default=128)
+    parser.add_argument("--repeats", type=int, default=2)
     args = parser.parse_args(argv)
-    print(json.dumps(measure(args.steps, args.render, args.env, args.image_size), indent=2))
+    print(json.dumps(measure(args.steps, args.render, args.env, args.image_size, args.repeats), indent=2))
 
 
 if __name__ == "__main__":
