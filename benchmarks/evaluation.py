@@ -115,7 +115,8 @@ def farm(env_id: str, config: dict, seeds: list[int], workers: int, render_threa
     with tempfile.TemporaryDirectory() as out:
         summary = evaluate(EvalConfig(policies=["expert"], envs=[env_id], out=out, episodes=len(seeds),
                                       workers=workers, base_seed=seeds[0], image_size=config["image_size"],
-                                      render_images=config["render_images"], render_threads=render_threads),
+                                      render_images=config["render_images"], render_threads=render_threads,
+                                      env_options={"cameras": config["cameras"]}),
                            progress_stream=open(os.devnull, "w"))
     records = summary.records
     first_start = min(r.finished_at - r.wall_time_s for r in records)
@@ -129,7 +130,8 @@ def measure(env_id: str, images: bool, args) -> dict:
     seeds = list(range(args.seed, args.seed + args.episodes))
     a = sequential(env_id, config, seeds)
     b = vector(env_id, config, seeds, args.workers)
-    farms = [farm(env_id, config, seeds, args.workers, t) for t in ([None, 1] if images else [None])]
+    # render_threads None: the farm's default (cores / workers); 0: Mesa's default (every core per frame).
+    farms = [farm(env_id, config, seeds, args.workers, t) for t in ([None, 0] if images else [None])]
     best = max(farms, key=lambda f: f["episodes_per_s"])
     cores = len(os.sched_getaffinity(0))
     bound = cores / a["cpu_s_per_episode"]

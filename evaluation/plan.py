@@ -31,7 +31,7 @@ class EvalConfig:
     render_images: bool = False  # render every step even for policies that do not look (benchmarks)
     retries: int = 2  # re-runs of an episode whose simulator crashed or hung
     step_timeout_s: float = 60.0
-    render_threads: int | None = None  # llvmpipe threads per worker; None: leave Mesa's default
+    render_threads: int | None = None  # llvmpipe threads per worker; None: CPUs / workers; 0: Mesa's default
     address: str | None = None
     env_modules: list[str] = field(default_factory=list)  # extra modules that register envs
     env_options: dict[str, Any] = field(default_factory=dict)  # envs.make overrides for every env
@@ -106,8 +106,8 @@ def build_plan(config: EvalConfig) -> EvalPlan:
 
 def env_config(config: EvalConfig, policy: PolicyRef, env_spec) -> dict[str, Any]:
     """envs.make overrides: a checkpoint sees the cameras and image size it was trained with."""
-    out: dict[str, Any] = {**config.env_options, "image_size": config.image_size,
-                           "render_images": config.render_images, "cameras": None}
+    out: dict[str, Any] = {"image_size": config.image_size, "render_images": config.render_images,
+                           "cameras": None, **config.env_options}
     if config.max_steps is not None:
         out["max_episode_steps"] = config.max_steps
     if policy.kind == CHECKPOINT:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections import deque
+from collections import defaultdict, deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,6 +27,7 @@ HEARTBEAT_GRACE_S = 5.0  # a worker that cannot answer its heartbeat this long h
 MAKE_TIMEOUT_S = 300.0  # creating an env (model compile, first GL context) is slow but bounded
 KILL_WAIT_S = 30.0  # a killed worker whose episode has not failed by then is watched (and killed) again
 WORKER_START_TIMEOUT_S = 600.0
+PIPELINE = 2  # episodes queued per worker, so it never waits for the driver between episodes
 
 
 @dataclass
@@ -79,6 +80,7 @@ class _Run:
         self.servers = self._start_policy_servers()
         self.workers: list[Any] = []
         self.busy: dict[Any, tuple[int, EpisodeTask, float]] = {}  # ref -> (worker, task, submitted)
+        self.in_flight: dict[int, list[Any]] = defaultdict(list)  # worker -> its refs, oldest first
         self.recovering: dict[Any, int] = {}  # ready() ref -> worker being restarted
         self.last_env: dict[int, str] = {}
         self.beats: dict[Any, tuple[int, float]] = {}  # heartbeat ref -> (worker, sent at)
@@ -108,9 +110,13 @@ class _Run:
         import ray
 
         modules = [m for m in os.environ.get("FARM_ENV_MODULES", "").split(",") if m] + list(self.config.env_modules)
+        threads = self.config.render_threads
+        if threads is None:
+            # Mesa's llvmpipe gives each frame as many threads as the machine has cores; with one
+            # worker per core that oversubscribes every core. Split the cores between workers instead.
+            threads = max(1, int(ray.cluster_resources().get("CPU", 1)) // n)
         self.workers = [
-            simulator_worker_actor(i, env_modules=modules, servers=self.servers,
-                                   render_threads=self.config.render_threads)
+            simulator_worker_actor(i, env_modules=modules, servers=self.servers, render_threads=threads or None)
             for i in range(n)
         ]
         # Wait for every worker to start, so a slow start is never taken for a hung step and a
@@ -134,46 +140,57 @@ class _Run:
 
         self._start_workers(self._worker_count(len(todo)))
         queue = deque(todo)
-        idle = list(range(len(self.workers)))
         next_heartbeat = time.monotonic() + HEARTBEAT_EVERY_S
         while queue or self.busy or self.recovering:
-            while idle and queue:
-                self._submit(idle.pop(0), queue)
+            self._fill(queue)
             waiting = list(self.busy) + list(self.recovering)
             ready, _ = ray.wait(waiting, num_returns=1, timeout=HEARTBEAT_EVERY_S)
             for ref in ready:
                 if ref in self.recovering:
-                    idle.extend(self._recovered(ref))
+                    self._recovered(ref)
                 else:
-                    idle.extend(self._collect(ref, queue))
+                    self._collect(ref, queue)
             if time.monotonic() >= next_heartbeat:
                 self._watch_heartbeats()
                 next_heartbeat = time.monotonic() + HEARTBEAT_EVERY_S
+
+    def _fill(self, queue: deque) -> None:
+        """Keep PIPELINE episodes queued on every live worker: the next one starts the moment one ends."""
+        down = set(self.recovering.values())
+        for worker in range(len(self.workers)):
+            while queue and worker not in down and len(self.in_flight[worker]) < PIPELINE:
+                self._submit(worker, queue)
 
     def _submit(self, worker: int, queue: deque) -> None:
         task = _take(queue, self.last_env.get(worker))
         self.last_env[worker] = task.env
         ref = self.workers[worker].run_episode.remote(task)
         self.busy[ref] = (worker, task, time.monotonic())
+        self.in_flight[worker].append(ref)
 
-    def _collect(self, ref, queue: deque) -> list[int]:
-        """Record a finished episode, or requeue it after a crash; returns workers free for work."""
+    def _collect(self, ref, queue: deque) -> None:
+        """Record a finished episode, or requeue it after a crash."""
         import ray
 
         worker, task, _ = self.busy.pop(ref)
+        running = self.in_flight[worker][0] == ref  # actor tasks run in order: the oldest was running
+        self.in_flight[worker].remove(ref)
         try:
             outcome: EpisodeOutcome = ray.get(ref)
         except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError) as exc:
-            self.killed_at.pop(worker, None)
-            reason = self.kill_reasons.pop(worker, None) or f"worker died ({type(exc).__name__})"
-            self._requeue_or_fail(task, queue, reason, worker=self.names[worker])
-            self._recover(worker)
-            return []
+            if running:
+                self.killed_at.pop(worker, None)
+                reason = self.kill_reasons.pop(worker, None) or f"worker died ({type(exc).__name__})"
+                self._requeue_or_fail(task, queue, reason, worker=self.names[worker])
+            else:
+                queue.appendleft(task)  # it was only waiting behind the failed episode: not its fault
+            if worker not in self.recovering.values():
+                self._recover(worker)
+            return
         if outcome.retryable:
             self._requeue_or_fail(task, queue, outcome.error or "simulator error", worker=outcome.worker)
         else:
             self._record(task, outcome)
-        return [worker]
 
     def _requeue_or_fail(self, task: EpisodeTask, queue: deque, reason: str, worker: str) -> None:
         if task.retries < self.config.retries:
@@ -216,7 +233,7 @@ class _Run:
         """Wait (without blocking the others) until Ray has restarted `worker`'s actor."""
         self.recovering[self.workers[worker].ready.remote()] = worker
 
-    def _recovered(self, ref) -> list[int]:
+    def _recovered(self, ref) -> None:
         import ray
 
         worker = self.recovering.pop(ref)
@@ -225,8 +242,6 @@ class _Run:
         except ray.exceptions.RayError:  # still restarting: ask again
             time.sleep(0.2)
             self._recover(worker)
-            return []
-        return [worker]
 
     def _watch_heartbeats(self) -> None:
         """Kill workers stuck in one step longer than the step timeout; Ray restarts them.
@@ -252,7 +267,7 @@ class _Run:
                 del self.beats[ref]
                 self._kill(worker, f"unresponsive for {now - sent:.0f}s (step timeout)")
         asked = {w for w, _ in self.beats.values()}
-        for worker, _, _ in self.busy.values():
+        for worker in {w for w, _, _ in self.busy.values()}:
             killed = self.killed_at.get(worker)
             if worker not in asked and (killed is None or now - killed > KILL_WAIT_S):
                 self.beats[self.workers[worker].heartbeat.remote()] = (worker, now)
