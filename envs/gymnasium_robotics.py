@@ -147,6 +147,7 @@ class GymnasiumRoboticsEnv(FarmEnv):
                                           **reward_kwargs).unwrapped
         self._mj = mujoco
         self.model, self.data = self.sim_env.model, self.sim_env.data
+        _hide_mocap_markers(self.model)
         self._renderer = (
             SceneRenderer(self.model, self.data, self.image_size, self.config["shadows"], self.views)
             if self.render_images
@@ -220,6 +221,17 @@ class GymnasiumRoboticsEnv(FarmEnv):
         if self._renderer is not None:
             self._renderer.close()
         self.sim_env.close()
+
+
+def _hide_mocap_markers(model) -> None:
+    """Make the non-colliding geoms of mocap bodies invisible.
+
+    Fetch draws its mocap target as a green crosshair through the whole scene: in camera frames it
+    would show the commanded position, which no real robot's camera sees.
+    """
+    mocap_bodies = np.flatnonzero(model.body_mocapid >= 0)
+    markers = np.isin(model.geom_bodyid, mocap_bodies) & (model.geom_contype == 0) & (model.geom_conaffinity == 0)
+    model.geom_rgba[markers, 3] = 0.0
 
 
 def _unpack(flat: np.ndarray, arrays: list[np.ndarray]) -> None:

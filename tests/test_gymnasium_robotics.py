@@ -88,6 +88,14 @@ def test_adroit_action_drives_the_named_joint():
     env.close()
 
 
+def test_fetch_frames_do_not_show_the_mocap_target():
+    env = envs.make("gymnasium/fetch/push", image_size=32)
+    model = env.unwrapped.model
+    marker = np.isin(model.geom_bodyid, np.flatnonzero(model.body_mocapid >= 0))
+    assert marker.any() and np.all(model.geom_rgba[marker, 3] == 0.0)
+    env.close()
+
+
 def test_bad_reward_type_names_the_env_and_the_choices():
     with pytest.raises(ValueError, match=r"gymnasium/fetch/reach: reward_type must be 'sparse', 'dense'"):
         envs.make("gymnasium/fetch/reach", reward_type="dens")
