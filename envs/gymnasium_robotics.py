@@ -401,7 +401,8 @@ PUSHT_TASKS = (
 )
 
 
-@register(PUSHT, PUSHT_TASKS, requires=("gym_pusht", "pymunk", "pygame"), install_hint="pip install gym-pusht")
+@register(PUSHT, PUSHT_TASKS, requires=("gym_pusht", "pymunk", "pygame", "shapely", "cv2"),
+          install_hint="pip install gym-pusht")
 class PushTEnv(FarmEnv):
     """gym-pusht's PushT-v0; success is its own coverage threshold (T over the target > 95%)."""
 

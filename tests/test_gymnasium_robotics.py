@@ -18,6 +18,7 @@ def test_family_registers_fetch_and_adroit_tasks():
     assert envs.spec("gymnasium/fetch/push").embodiment.action_space_kind == "ee_delta_pos+gripper"
 
 
+@pytest.mark.filterwarnings("ignore:.*symmetric and normalized space")  # Push-T acts in pixels, by design
 @pytest.mark.parametrize("env_id", FAMILY)
 def test_env_passes_check(env_id):
     assert envs.check(envs.make(env_id, image_size=32), steps=3)[-1] == "close_releases_renderer"
