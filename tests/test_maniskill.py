@@ -98,3 +98,22 @@ def test_specs_are_listed_without_starting_sapien():
     spec = envs.spec("maniskill/panda/PickCube-v1")
     assert isinstance(spec, EnvSpec) and spec.embodiment.action_space_kind == "joint_pos+gripper"
     assert spec.embodiment.cameras == ("base_camera", "hand_camera")
+
+
+def test_state_only_demo_replays_into_camera_frames():
+    """Generate state-only, render later: recorded simulator states re-render in a camera env."""
+    from generators.experts import expert_for, rollout
+
+    state_env = envs.make("maniskill/panda/PickCube-v1", render_images=False)
+    demo, result = rollout(state_env, expert_for("maniskill/panda/PickCube-v1"), seed=3)
+    state_env.close()
+    assert result.success
+    env = envs.make("maniskill/panda/PickCube-v1", image_size=32)
+    first = env.reset(seed=3)[0]["images"]["base_camera"]
+    env.set_sim_state(demo.sim_states[0])
+    np.testing.assert_array_equal(env.render(), first)  # same scene, same frame
+    last = len(demo.sim_states) - 1
+    env.set_sim_state(demo.sim_states[last])
+    assert np.allclose(env._get_state(), demo.states[last], atol=1e-5)
+    assert np.abs(env.render().astype(int) - first).mean() > 1.0, "the arm and cube moved: frames must differ"
+    env.close()
