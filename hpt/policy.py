@@ -87,6 +87,22 @@ class Policy(nn.Module):
             "state": Normalizer(np.ones(emb.state_dim, np.float32), np.zeros(emb.state_dim, np.float32), {}),
             "action": Normalizer(np.ones(emb.action_dim, np.float32), np.zeros(emb.action_dim, np.float32), {}),
         }
+        self.set_normalizers(domain, self.normalizers[domain])
+
+    def set_normalizers(self, domain: str, normalizers: dict[str, Normalizer]) -> None:
+        """Use these state/action normalisers for `domain` (kept as device tensors, not in the state dict)."""
+        self.normalizers[domain] = normalizers
+        device = next(self.parameters()).device
+        for key, n in normalizers.items():
+            for part in ("scale", "offset"):
+                t = torch.as_tensor(getattr(n, part), dtype=torch.float32, device=device)
+                self.register_buffer(f"_norm_{domain}_{key}_{part}", t, persistent=False)
+
+    def normalize(self, domain: str, key: str, x: torch.Tensor) -> torch.Tensor:
+        return x * getattr(self, f"_norm_{domain}_{key}_scale") + getattr(self, f"_norm_{domain}_{key}_offset")
+
+    def unnormalize(self, domain: str, key: str, y: torch.Tensor) -> torch.Tensor:
+        return (y - getattr(self, f"_norm_{domain}_{key}_offset")) / getattr(self, f"_norm_{domain}_{key}_scale")
 
     @property
     def embodiments(self) -> dict[str, dict[str, Any]]:
@@ -151,7 +167,7 @@ class Policy(nn.Module):
                 raise ValueError(f"embodiment {domain!r} needs images from cameras {self.config.embodiments[domain].cameras}")
             feats = self.encode_images(images) if images.dtype == torch.uint8 else images
             tokens.append(image_stem(self._history(feats), reference=reference))
-        s = self.normalizers[domain]["state"].normalize(state) if self.config.normalize_state else state
+        s = self.normalize(domain, "state", state) if self.config.normalize_state else state
         tokens.append(self.stems[f"{domain}_state"](self._history(s)[:, :, None], reference=reference))
         x = torch.cat(tokens, dim=1)
         if self.config.pooling == "action_token":
@@ -167,7 +183,7 @@ class Policy(nn.Module):
     def compute_loss(self, domain: str, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """Training loss on one single-embodiment batch {"state", "action" (B, H, A) raw, ["images"]}."""
         features = self.forward_features(domain, batch["state"], batch.get("images"))
-        target = self.normalizers[domain]["action"].normalize(batch["action"])
+        target = self.normalize(domain, "action", batch["action"])
         return self.heads[domain].loss(features, target)
 
     def predict(self, domain: str, state: torch.Tensor, images: torch.Tensor | None = None,
@@ -182,7 +198,7 @@ class Policy(nn.Module):
     def predict_eager(self, domain: str, state: torch.Tensor, images: torch.Tensor | None = None,
                       reference: bool = False) -> torch.Tensor:
         chunk = self.heads[domain](self.forward_features(domain, state, images, reference=reference))
-        return self.normalizers[domain]["action"].unnormalize(chunk)
+        return self.unnormalize(domain, "action", chunk)
 
     def optimize(self, mode: str | None = "trace") -> "Policy":
         """Use traced ("trace") or compiled ("compile") inference in `predict`/`act`; None: eager."""
