@@ -152,6 +152,8 @@ def prepare(cfg: TrainConfig, device: torch.device):
         cfg.observation_horizon, cfg.action_horizon, cfg.encoder = c.observation_horizon, c.action_horizon, c.encoder
         encoder = policy.encoders["image"] if policy.uses_images else None
     else:
+        if cfg.encoder != "none" and not any(open_dataset(d).cameras for d in cfg.data):
+            cfg.encoder = "none"  # state-only datasets: no vision encoder (nor its weights) is needed
         encoder = build_encoder(cfg.encoder, weights=cfg.encoder_weights)
     datasets = [load_domain_data(d, encoder, device, cfg.seed) for d in cfg.data]
     if resumed is not None:

@@ -90,6 +90,21 @@ def test_transfer_from_an_official_trunk_takes_its_dims(data, tmp_path):
     assert (cfg["embed_dim"], cfg["num_blocks"], cfg["num_heads"]) == (64, 2, 4)
 
 
+def test_state_only_data_needs_no_vision_weights(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "no-weights-here"))
+    monkeypatch.setenv("HPT_OFFLINE", "1")
+    d = write_dataset(tmp_path / "toy__arm__reach", episodes=2, steps=6, cameras=())
+    assert farm(["train", "--data", str(d), "--out", str(tmp_path / "ck"), "--steps", "1", *TINY]) == 0
+    assert Policy.load(tmp_path / "ck").embodiments["toy_arm"]["cameras"] == []
+
+
+def test_missing_vision_weights_fail_before_training(data, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "no-weights-here"))
+    monkeypatch.setenv("HPT_OFFLINE", "1")
+    assert farm(["train", "--data", data["fin"], "--out", str(tmp_path / "ck"), "--steps", "1", *TINY]) == 2
+    assert "resnet18-f37072fd.pth" in capsys.readouterr().err
+
+
 def test_no_trunk_baseline_trains_stem_to_head(data, tmp_path):
     out = tmp_path / "notrunk"
     assert farm(["train", "--data", data["fin"], "--out", str(out), "--steps", "2", "--encoder", "none",
