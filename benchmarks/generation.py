@@ -8,7 +8,9 @@ Prints one JSON object, every number measured in this run on this machine:
   (envs.make + expert + rollout, one process, same seeds), of the farm with 1 and 2 workers (warm
   workers: actor start-up and env creation are excluded from both sides, HDF5 writing is included on
   the farm's), their ratios, and the
-  physical bound = cores / CPU seconds per episode of the bare loop (physics + render + expert).
+  physical bound = cores / CPU seconds per episode of the bare loop (physics + render + expert);
+  CPU seconds per episode of every side and their ratio (`cpu_efficiency_*`), which, unlike
+  wall-clock ratios, do not depend on other load on the machine.
 - `scale`: the farm on 100 and on 2,000 episodes of a fast env: seconds per episode and the
   driver's resident memory after each, to show both stay flat.
 """
@@ -45,13 +47,19 @@ def bare_loop(env_id: str, config: dict, seeds: range) -> dict:
             "steps_per_episode": steps / len(seeds)}
 
 
-def farm_run(plans, pool, out: Path) -> float:
-    """Episodes/s of `generate` on a warm pool (one warm-up episode per worker beforehand)."""
-    start = time.perf_counter()
+def farm_run(plans, pool, out: Path) -> dict:
+    """Episodes/s of `generate` on a warm pool, and the CPU seconds per episode it used (workers +
+    driver): the CPU figure does not depend on what else the machine is running."""
+    import ray
+
+    workers_cpu = sum(ray.get([a.cpu_time.remote() for a in pool.actors]))
+    start, driver_cpu = time.perf_counter(), time.process_time()
     summary = pipeline.generate(plans, out, progress=False, pool=pool)
-    seconds = time.perf_counter() - start
+    seconds, driver_cpu = time.perf_counter() - start, time.process_time() - driver_cpu
+    workers_cpu = sum(ray.get([a.cpu_time.remote() for a in pool.actors])) - workers_cpu
     kept = sum(m["counts"]["kept"] for m in summary.manifests.values())
-    return kept / seconds
+    return {"episodes_per_s": kept / seconds, "cpu_s_per_episode": (workers_cpu + driver_cpu) / kept,
+            "driver_cpu_s_per_episode": driver_cpu / kept}
 
 
 def warm(pool, env_id: str, config: dict, tmp: Path) -> None:
@@ -78,7 +86,7 @@ def compare(env_id: str, episodes: int, config: dict, tmp: Path, repeats: int) -
             runs = {"bare_loop": bare_loop(env_id, config, range(episodes))}
             for w, pool in pools.items():
                 plans = plan_envs([env_id], _settings(config, episodes))
-                runs[f"farm_{w}_workers"] = {"episodes_per_s": farm_run(plans, pool, tmp / f"farm{w}-{r}")}
+                runs[f"farm_{w}_workers"] = farm_run(plans, pool, tmp / f"farm{w}-{r}")
             for key, run in runs.items():
                 if key not in best or run["episodes_per_s"] > best[key]["episodes_per_s"]:
                     best[key] = run
@@ -96,6 +104,10 @@ def compare(env_id: str, episodes: int, config: dict, tmp: Path, repeats: int) -
         "farm_1_vs_bare": result["farm_1_workers"]["episodes_per_s"] / b,
         "farm_2_vs_bare": result["farm_2_workers"]["episodes_per_s"] / b,
         "farm_2_vs_bound": result["farm_2_workers"]["episodes_per_s"] / bound,
+        # CPU the bare loop needs per episode / CPU the farm needs: 1.0 = no overhead. On an idle
+        # machine the farm's throughput approaches cores x this / the bare loop's CPU per episode.
+        "cpu_efficiency_1_worker": bare["cpu_s_per_episode"] / result["farm_1_workers"]["cpu_s_per_episode"],
+        "cpu_efficiency_2_workers": bare["cpu_s_per_episode"] / result["farm_2_workers"]["cpu_s_per_episode"],
     }
     return result
 
@@ -117,13 +129,25 @@ def scale(env_id: str, tmp: Path) -> dict:
         warm(pool, env_id, config, tmp / "scale-warm")
         for n in (100, 2000):
             plans = plan_envs([env_id], _settings(config, n, seed=1_000_000))
-            rate = farm_run(plans, pool, tmp / f"scale{n}")
-            out[f"{n}_episodes"] = {"s_per_episode": 1.0 / rate, "driver_rss_mb": rss_mb()}
+            run = farm_run(plans, pool, tmp / f"scale{n}")
+            out[f"{n}_episodes"] = {"s_per_episode": 1.0 / run["episodes_per_s"],
+                                    "cpu_s_per_episode": run["cpu_s_per_episode"], "driver_rss_mb": rss_mb()}
     finally:
         pool.close()
-    out["s_per_episode_ratio_2000_vs_100"] = out["2000_episodes"]["s_per_episode"] / out["100_episodes"]["s_per_episode"]
+    first, last = out["100_episodes"], out["2000_episodes"]
+    out["s_per_episode_ratio_2000_vs_100"] = last["s_per_episode"] / first["s_per_episode"]
+    out["cpu_per_episode_ratio_2000_vs_100"] = last["cpu_s_per_episode"] / first["cpu_s_per_episode"]
     out["driver_rss_growth_mb"] = out["2000_episodes"]["driver_rss_mb"] - out["100_episodes"]["driver_rss_mb"]
     return out
+
+
+def _autogroup() -> bool:
+    """Whether the kernel shares CPU per session: then, on a busy machine, the Ray workers (one
+    session) together get the share of the one bare-loop process, and wall-clock ratios mislead."""
+    try:
+        return Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() == "1"
+    except OSError:
+        return False
 
 
 def main() -> int:
@@ -144,7 +168,7 @@ def main() -> int:
     # but only one of them runs at a time.
     cluster.connect(num_cpus=(os.cpu_count() or 1) + 1)
     report = {"env": args.env, "episodes": args.episodes, "machine": {"cores": os.cpu_count(),
-              "load_avg_at_start": os.getloadavg()}}
+              "load_avg_at_start": os.getloadavg(), "sched_autogroup": _autogroup()}}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         state_cfg = envs.resolve_config(spec, {"render_images": False})

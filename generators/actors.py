@@ -65,6 +65,10 @@ class SimulatorWorker:
         """This worker's process id (tests kill it to check fault tolerance)."""
         return os.getpid()
 
+    def cpu_time(self) -> float:
+        """CPU seconds this worker process has used (all threads, the software renderer's included)."""
+        return time.process_time()
+
     def run_episode(self, job: EpisodeJob) -> EpisodeOutcome:
         """Run one expert episode; an exception becomes a failed result naming it, never a crash."""
         from generators.experts.base import rollout

@@ -240,3 +240,10 @@ def test_an_env_whose_episodes_all_raise_stops_with_the_error(tmp_path):
             outcome = worker.run_episode(type(job)(job.env_id, broken, job.seed, tag=job.tag))
             assert outcome.failed_with_error and outcome.episode is None
             generation.commit(outcome)
+
+
+def test_more_workers_than_the_cluster_has_cpus_is_an_error_not_a_hang(ray_local):
+    from generators.scheduling import WorkerPool
+
+    with pytest.raises(ValueError, match=r"3 workers need 3 CPUs but the Ray cluster has 2; use --workers 2"):
+        WorkerPool(3)
