@@ -38,6 +38,7 @@ TASKS = (
 ACTION_NAMES = ("d_x", "d_y", "d_z", "d_rot_x", "d_rot_y", "d_rot_z", "gripper")
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 CONTROL_HZ = 20.0
+REST_QUAT = np.array([0.5**0.5, 0.5**0.5, 0.0, 0.0])  # (x, y, z, w) of every arm's eef site at rest
 BUILD_SEED = 0  # fixes object sizes at construction, so every instance builds the same model
 # Collision geoms that touch their own parent link at rest in robosuite 1.5.2's models. Sawyer's
 # link-0 sphere rubs the arm base cylinder, and the friction jams the base joint j0, so the arm
@@ -153,17 +154,18 @@ class RobosuiteEnv(FarmEnv):
         return np.concatenate([data.site_xpos[self._eef_site], self.eef_quat(), data.qpos[self._gripper_qpos]])
 
     def eef_quat(self) -> np.ndarray:
-        """End-effector site orientation as (x, y, z, w), in the hemisphere with x >= 0.
+        """End-effector site orientation as (x, y, z, w), in the hemisphere of `REST_QUAT`.
 
-        The arms start pointing down (about pi around x), where w is near 0; fixing the sign of x
-        instead of w keeps the quaternion continuous over the yaw range grasping uses.
+        Every arm's site starts pointing down, a half turn about (1, 1, 0)/sqrt(2), where w is
+        near 0: fixing the sign of w would flip the quaternion at random. Taking the sign nearer the
+        rest pose keeps it continuous for yaws within +-180 degrees of rest.
         """
         import mujoco
 
         wxyz = np.empty(4)
         mujoco.mju_mat2Quat(wxyz, self.rs.sim.data.site_xmat[self._eef_site])
         xyzw = np.roll(wxyz, -1)
-        return -xyzw if xyzw[0] < 0 else xyzw
+        return -xyzw if np.dot(xyzw, REST_QUAT) < 0 else xyzw
 
     def _render_camera(self, camera: str) -> np.ndarray:
         size = self.image_size
