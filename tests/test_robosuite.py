@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 import envs
-from envs.robosuite import ARMS, TASKS
+from envs.robosuite import ARMS, REST_QUAT, TASKS
 from generators.experts import expert_for, has_expert, rollout
 
 pytest.importorskip("robosuite")
@@ -64,6 +64,8 @@ def test_state_only_has_no_renderer_and_seeds_without_global_rng():
     np.random.rand(1000)  # a disturbed global RNG must not change what a seed means
     again, other = initial(11), initial(12)
     assert np.array_equal(first[0], again[0]) and np.array_equal(first[1], again[1])
+    quat = first[0][3:7]
+    assert abs(np.linalg.norm(quat) - 1) < 1e-5 and np.dot(quat, REST_QUAT) > 0.9, f"eef quat {quat}"
     assert not np.allclose(first[1], other[1]), "different seeds placed the cube identically"
     env.close()
 
