@@ -21,7 +21,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import envs  # noqa: E402
-from envs.robosuite import BUILD_SEED, CAMERAS, CONTROL_HZ, SELF_CONTACT_GEOMS, controller_config  # noqa: E402
+from envs.robosuite import (  # noqa: E402
+    BUILD_SEED,
+    CAMERAS,
+    CONTROL_HZ,
+    SELF_CONTACT_GEOMS,
+    controller_config,
+)
 
 
 def _actions(steps: int) -> np.ndarray:

@@ -39,6 +39,7 @@ ACTION_NAMES = ("d_x", "d_y", "d_z", "d_rot_x", "d_rot_y", "d_rot_z", "gripper")
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 CONTROL_HZ = 20.0
 REST_QUAT = np.array([0.5**0.5, 0.5**0.5, 0.0, 0.0])  # (x, y, z, w) of every arm's eef site at rest
+INSTALL_HINT = "pip install robosuite==1.5.2"
 BUILD_SEED = 0  # fixes object sizes at construction, so every instance builds the same model
 # Collision geoms that touch their own parent link at rest in robosuite 1.5.2's models. Sawyer's
 # link-0 sphere rubs the arm base cylinder, and the friction jams the base joint j0, so the arm
@@ -151,7 +152,8 @@ class RobosuiteEnv(FarmEnv):
     # ---- observations --------------------------------------------------------------------------
     def _get_state(self) -> np.ndarray:
         data = self.rs.sim.data
-        return np.concatenate([data.site_xpos[self._eef_site], self.eef_quat(), data.qpos[self._gripper_qpos]])
+        fingers = data.qpos[self._gripper_qpos]
+        return np.concatenate([data.site_xpos[self._eef_site], self.eef_quat(), fingers])
 
     def eef_quat(self) -> np.ndarray:
         """End-effector site orientation as (x, y, z, w), in the hemisphere of `REST_QUAT`.
@@ -183,7 +185,8 @@ class RobosuiteEnv(FarmEnv):
         command = np.broadcast_to(np.atleast_1d(self.gripper.current_action), (self._gripper_command_dim,))
         posture = self._arm_controller.initial_joint
         bodies = [np.concatenate([model.body_pos[b], model.body_quat[b]]) for b in self._placed_bodies]
-        return np.concatenate([self.rs.sim.get_state().flatten(), command, posture, *bodies]).astype(np.float64)
+        physics = self.rs.sim.get_state().flatten()
+        return np.concatenate([physics, command, posture, *bodies]).astype(np.float64)
 
     def set_sim_state(self, state: np.ndarray) -> None:
         state = np.asarray(state, dtype=np.float64)
@@ -233,6 +236,4 @@ def placed_bodies(rs_env) -> list[int]:
 
 
 for _arm in ARMS:
-    register(arm_spec(_arm), TASKS, requires=("robosuite", "mujoco"), install_hint="pip install robosuite==1.5.2")(
-        RobosuiteEnv
-    )
+    register(arm_spec(_arm), TASKS, requires=("robosuite", "mujoco"), install_hint=INSTALL_HINT)(RobosuiteEnv)

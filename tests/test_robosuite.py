@@ -19,19 +19,21 @@ DEFAULT_IDS = [
     "robosuite/jaco/Lift",
 ]
 SLOW_IDS = [i for i in ALL_IDS if i not in DEFAULT_IDS]
+EXPERT_TASKS = ("Lift", "Stack", "PickPlaceCan", "Door")
 
 
 def test_every_arm_task_pair_is_registered():
     ids = {s.id for s in envs.all_specs() if s.sim == "robosuite"}
     assert ids == set(ALL_IDS)
-    assert all(has_expert(f"robosuite/{arm}/{t}") for arm in ARMS for t in ("Lift", "Stack", "PickPlaceCan", "Door"))
+    assert all(has_expert(f"robosuite/{arm}/{t}") for arm in ARMS for t in EXPERT_TASKS)
 
 
 def _check_env(env_id):
     env = envs.make(env_id, image_size=32)
     arm = env_id.split("/")[1]
     # The static spec hard-codes each gripper's joint count; robosuite is the authority.
-    assert len(env.unwrapped._gripper_qpos) == ARMS[arm][1], f"{arm}: gripper joint count changed in robosuite"
+    joints = len(env.unwrapped._gripper_qpos)
+    assert joints == ARMS[arm][1], f"{arm}: robosuite's gripper has {joints} joints, spec {ARMS[arm][1]}"
     assert env.unwrapped.robot.name == ARMS[arm][0]
     assert env.unwrapped.rs.control_freq == env.unwrapped.embodiment.control_hz
     assert envs.check(env, steps=2)[-1] == "close_releases_renderer"
@@ -110,7 +112,7 @@ def test_lift_expert_succeeds(env_id):
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    "env_id", [f"robosuite/{arm}/{task}" for task in ("Lift", "Stack", "PickPlaceCan", "Door") for arm in ARMS]
+    "env_id", [f"robosuite/{arm}/{task}" for task in EXPERT_TASKS for arm in ARMS]
 )
 def test_expert_succeeds_slow(env_id):
     env = envs.make(env_id, render_images=False)

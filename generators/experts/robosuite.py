@@ -34,6 +34,7 @@ class Phase:
     settle_gripper: bool = False  # end when the fingers stop moving instead of on reaching
     min_steps: int = 0
     speed: float = 1.0  # largest position action; carrying slower keeps the object in the fingers
+    done: Callable[[], bool] | None = None  # a task condition that ends the phase instead of reaching
 
 
 class ArmGeometry:
@@ -46,7 +47,8 @@ class ArmGeometry:
         self.base_rot = np.asarray(env.robot.base_ori).reshape(3, 3)
         geoms = env.gripper.important_geoms
         self._pads = [
-            [self.sim.model.geom_name2id(n) for n in geoms[side]] for side in ("left_fingerpad", "right_fingerpad")
+            [self.sim.model.geom_name2id(n) for n in geoms[side]]
+            for side in ("left_fingerpad", "right_fingerpad")
         ]
         rot = self.rot()
         left, right = self.pad_positions()
@@ -82,7 +84,9 @@ class ArmGeometry:
         return pad_point - rot @ self.pad_offset
 
 
-def yaw_aligned_axis(current: np.ndarray, object_rot: np.ndarray, avoid: np.ndarray | None = None) -> np.ndarray:
+def yaw_aligned_axis(
+    current: np.ndarray, object_rot: np.ndarray, avoid: np.ndarray | None = None
+) -> np.ndarray:
     """Of a box's four horizontal face normals, the one closest to the current closing direction.
 
     With `avoid` (a horizontal direction), only the face pair most across it is considered, so
@@ -103,10 +107,11 @@ class RobosuiteWaypointExpert(ExpertPolicy):
     version = "1"
     pos_gain = 1.5
     rot_gain = 1.0
-    # Integral action removes the steady offset some arms hold against an OSC goal (Sawyer: ~2 cm).
+    # Integral action removes the steady offset an arm holds against an OSC goal (gravity, friction,
+    # the nullspace pull toward the reset posture): up to ~1 cm near the edge of the reach.
     pos_integral_gain = 0.3
-    # Tilt (roll/pitch) is corrected more gently than yaw: Sawyer's first joint rubs its pedestal
-    # (a contact in robosuite's model), and a hard orientation hold then costs centimetres of reach.
+    # Tilt (roll/pitch) is corrected more gently than yaw: a grasp needs the yaw, and a hard
+    # orientation hold fights the position goal where an arm is stretched.
     tilt_weight = 0.3
     stall_steps = 10
     integral_limit = 0.8
@@ -149,7 +154,9 @@ class RobosuiteWaypointExpert(ExpertPolicy):
             self._best, self._since_best = np.inf, 0
         return action
 
-    def action_towards(self, target: np.ndarray, rot: np.ndarray, gripper: float, speed: float = 1.0) -> np.ndarray:
+    def action_towards(
+        self, target: np.ndarray, rot: np.ndarray, gripper: float, speed: float = 1.0
+    ) -> np.ndarray:
         """OSC delta action moving the eef site toward `target` with orientation `rot`."""
         from scipy.spatial.transform import Rotation
 
@@ -159,7 +166,8 @@ class RobosuiteWaypointExpert(ExpertPolicy):
                                  self.integral_limit)
         d_pos = error * self.pos_gain + self._integral
         d_pos *= min(1.0, speed / (np.abs(d_pos).max() + 1e-9))  # scale, not clip: keep the direction
-        rot_error = Rotation.from_matrix(rot @ self.arm.rot().T).as_rotvec() * [self.tilt_weight, self.tilt_weight, 1.0]
+        rot_error = Rotation.from_matrix(rot @ self.arm.rot().T).as_rotvec()
+        rot_error *= [self.tilt_weight, self.tilt_weight, 1.0]
         d_rot = base_t @ rot_error / ROT_SCALE * self.rot_gain
         return np.clip(np.concatenate([d_pos, d_rot, [gripper]]), -1.0, 1.0).astype(np.float32)
 
@@ -170,8 +178,8 @@ class RobosuiteWaypointExpert(ExpertPolicy):
             return False
         if phase.settle_gripper:
             return self._fingers_settled()
-        if hasattr(phase, "finished"):
-            return phase.finished()
+        if phase.done is not None:
+            return phase.done()
         distance = float(np.linalg.norm(target - self.arm.pos()))
         return distance < phase.tol or self._stalled(distance)
 
@@ -218,7 +226,8 @@ class RobosuiteWaypointExpert(ExpertPolicy):
 
         def at(dz):
             def target():
-                return self.arm.site_target_for_pads(self.body_pos(body_id) + [0, 0, pad_dz + dz], self.grasp_rot)
+                pads = self.body_pos(body_id) + [0, 0, pad_dz + dz]
+                return self.arm.site_target_for_pads(pads, self.grasp_rot)
 
             return target
 
@@ -339,8 +348,9 @@ class DoorExpert(RobosuiteWaypointExpert):
         return [
             Phase("approach", at_handle(0.07), OPEN, tol=0.015),
             Phase("descend", at_handle(0.0), OPEN, tol=0.008, max_steps=50),
-            Phase("grasp", at_handle(0.0), CLOSE, settle_gripper=True, min_steps=self.close_min_steps, max_steps=90),
-            TurnPhase("turn", self.turn_target, CLOSE, max_steps=60, expert=self),
+            Phase("grasp", at_handle(0.0), CLOSE, settle_gripper=True, min_steps=self.close_min_steps,
+                  max_steps=90),
+            Phase("turn", self.turn_target, CLOSE, max_steps=60, done=self.latch_free),
             Phase("pull", self.pull_target, CLOSE, tol=0.0, max_steps=300),
         ]
 
@@ -355,14 +365,21 @@ class DoorExpert(RobosuiteWaypointExpert):
 
     def turn_direction(self) -> float:
         """+1 or -1: the way of turning the lever that moves its tip down."""
-        down = rotate_about(self.handle_pos(), self.joint_anchor(self._latch), self.joint_axis(self._latch), 0.3)
+        down = self.about_joint(self.handle_pos(), self._latch, 0.3)
         return 1.0 if down[2] < self.handle_pos()[2] else -1.0
 
     def handle_turn(self) -> float:
         return float(self.env.rs.sim.data.qpos[self.env.rs.handle_qpos_addr])
 
+    def latch_free(self) -> bool:
+        return abs(self.handle_turn()) >= self.unlocked_at
+
+    def about_joint(self, point: np.ndarray, joint: int, angle: float) -> np.ndarray:
+        """`point` turned by `angle` about a hinge joint's current axis."""
+        return rotate_about(point, self.joint_anchor(joint), self.joint_axis(joint), angle)
+
     def on_arc(self, joint: int, angle: float) -> np.ndarray:
-        pads = rotate_about(self.handle_pos(), self.joint_anchor(joint), self.joint_axis(joint), angle)
+        pads = self.about_joint(self.handle_pos(), joint, angle)
         return self.arm.site_target_for_pads(pads, self.grasp_rot)
 
     def turn_target(self) -> np.ndarray:
@@ -371,16 +388,7 @@ class DoorExpert(RobosuiteWaypointExpert):
     def pull_target(self) -> np.ndarray:
         # Keep the lever down while pulling, or the latch springs back into the frame.
         hold = self._turn_sign * max(0.0, self.unlocked_at - abs(self.handle_turn()))
-        pads = rotate_about(self.handle_pos(), self.joint_anchor(self._latch), self.joint_axis(self._latch), hold)
-        pads = rotate_about(pads, self.joint_anchor(self._hinge), self.joint_axis(self._hinge), self.pull_step)
+        lever_down = self.about_joint(self.handle_pos(), self._latch, hold)
+        pads = self.about_joint(lever_down, self._hinge, self.pull_step)
         return self.arm.site_target_for_pads(pads, self.grasp_rot)
 
-
-@dataclass
-class TurnPhase(Phase):
-    """Follow the lever's arc until the handle has turned far enough to free the latch."""
-
-    expert: DoorExpert | None = None
-
-    def finished(self) -> bool:
-        return abs(self.expert.handle_turn()) >= self.expert.unlocked_at
