@@ -157,9 +157,10 @@ class _Run:
     def _fill(self, queue: deque) -> None:
         """Keep PIPELINE episodes queued on every live worker: the next one starts the moment one ends."""
         down = set(self.recovering.values())
-        for worker in range(len(self.workers)):
-            while queue and worker not in down and len(self.in_flight[worker]) < PIPELINE:
-                self._submit(worker, queue)
+        for depth in range(1, PIPELINE + 1):  # round-robin: every worker gets one before any gets two
+            for worker in range(len(self.workers)):
+                if queue and worker not in down and len(self.in_flight[worker]) < depth:
+                    self._submit(worker, queue)
 
     def _submit(self, worker: int, queue: deque) -> None:
         task = _take(queue, self.last_env.get(worker))
@@ -182,6 +183,9 @@ class _Run:
                 self.killed_at.pop(worker, None)
                 reason = self.kill_reasons.pop(worker, None) or f"worker died ({type(exc).__name__})"
                 self._requeue_or_fail(task, queue, reason, worker=self.names[worker])
+                # The episodes queued behind it died with the actor without running: not their fault.
+                for queued in self.in_flight.pop(worker, []):
+                    queue.appendleft(self.busy.pop(queued)[1])
             else:
                 queue.appendleft(task)  # it was only waiting behind the failed episode: not its fault
             if worker not in self.recovering.values():

@@ -67,16 +67,17 @@ class FaultyExpert(Planar2ReachExpert):
         return super().act(obs, env)
 
 
-def _config(tmp_path, env, fault_seeds=(), episodes=3, **kw):
+def _config(tmp_path, env, fault_seeds=(), episodes=3, workers=2, **kw):
     faults = tmp_path / "faults"
     faults.mkdir(exist_ok=True)
-    return EvalConfig(policies=["expert"], envs=[env], out=str(tmp_path / "run"), episodes=episodes, workers=2,
+    return EvalConfig(policies=["expert"], envs=[env], out=str(tmp_path / "run"), episodes=episodes, workers=workers,
                       env_modules=[MODULE], env_options={"fault_seeds": list(fault_seeds), "fault_dir": str(faults)},
                       **kw)
 
 
 def test_killed_worker_reruns_the_episode_with_the_same_seed(ray_local, tmp_path):
-    cfg = _config(tmp_path, "faulty/planar2/crash", fault_seeds=[1])
+    # One worker: seed 2 is queued behind seed 1 when the worker dies; it must not be charged a retry.
+    cfg = _config(tmp_path, "faulty/planar2/crash", fault_seeds=[1], workers=1)
     summary = evaluate(cfg)
     by_seed = {r.seed: r for r in summary.records}
     assert sorted(by_seed) == [0, 1, 2] and all(r.status == OK and r.success for r in by_seed.values())
