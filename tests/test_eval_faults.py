@@ -134,6 +134,11 @@ def test_bad_requests_fail_before_any_rollout(tmp_path, monkeypatch):
         plan(policies=["expret"])
     with pytest.raises(ValueError, match="--episodes must be an integer >= 1"):
         plan(episodes=0)
+    with pytest.raises(KeyError, match="unknown suite 'templat'"):
+        plan(envs=[], suites=["templat"])
+    assert plan(envs=[], suites=["template"]).env_ids == ["template/planar2/reach"]  # a simulator is a suite
+    with pytest.raises(ValueError, match="unknown option"):
+        plan(env_options={"frame_skipp": 3})
     from envs.registry import _REGISTRY
 
     monkeypatch.setattr("envs.registry._REGISTRY", dict(_REGISTRY))  # the env below is this test's only
