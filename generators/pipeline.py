@@ -79,8 +79,8 @@ class EnvGeneration:
         w = self.writer
         if w.done or self._next >= self.plan.max_attempts:
             return False
-        waiting = sum(1 for i in self._kept_waiting if i >= w.next_attempt)
-        return w.kept + waiting + len(self._in_flight) < self.plan.episodes
+        self._kept_waiting = {i for i in self._kept_waiting if i >= w.next_attempt}  # drop the committed
+        return w.kept + len(self._kept_waiting) + len(self._in_flight) < self.plan.episodes
 
     def next_job(self) -> EpisodeJob:
         index = self._next
