@@ -20,7 +20,8 @@ def add_arguments(parser) -> None:
                         help="keep failed episodes too (default: only successes)")
     parser.add_argument("--max-attempts", type=int, help="attempts per env before giving up (default 4*episodes+10)")
     parser.add_argument("--image-size", type=int, help="camera frame size in pixels (default: the env's)")
-    parser.add_argument("--cameras", nargs="+", help="cameras to record (default: the env's default cameras; farm envs lists them)")
+    parser.add_argument("--cameras", nargs="+",
+                        help="cameras to record (default: the env's default cameras; farm envs lists them)")
     parser.add_argument("--no-images", action="store_true", default=None, help="state-only datasets")
     parser.add_argument("--action-noise", type=float,
                         help="Gaussian noise on executed actions, std as a fraction of half the action range "
