@@ -54,6 +54,7 @@ def timed(fn, device: torch.device, reps: int) -> dict[str, float]:
 def step_functions(policy: Policy, state, feats, frame, compile_too: bool):
     """name -> (context, fn) computing one policy step; "official" first."""
     def official():
+        policy.fast = None
         with torch.no_grad():
             return policy.predict_eager(DOMAIN, state, feats if frame is None else with_new_frame(policy, feats, frame,
                                                                                                  reference=True),

@@ -51,9 +51,20 @@ class FastInference:
             return None
         return fn(state) if images is None else fn(state, images)
 
+    def encode(self, encoder: nn.Module, images: torch.Tensor):
+        """Optimised frozen-encoder features of flat uint8 images (N, H, W, 3), or None to stay eager."""
+        key = ("encoder", tuple(images.shape), str(images.device))
+        if key in self.failed:
+            return None
+        fn = self.functions.get(key) or self._build_module(encoder.eval(), key, (images,), "the vision encoder")
+        return None if fn is None else fn(images)
+
     def _build(self, policy, domain, key, state, images):
         module = _Predict(policy, domain).eval()
         args = (state,) if images is None else (state, images)
+        return self._build_module(module, key, args, domain)
+
+    def _build_module(self, module, key, args, what: str):
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # TorchScript's deprecation notices
@@ -67,7 +78,7 @@ class FastInference:
                 raise RuntimeError(f"optimised output differs from eager by {(got - want).abs().max().item():.2e}")
         except Exception as exc:  # noqa: BLE001 - any failure means: stay eager for these shapes
             self.failed[key] = str(exc)
-            warnings.warn(f"{self.mode} inference unavailable for {domain} {key[1]}: {exc}; running eager")
+            warnings.warn(f"{self.mode} inference unavailable for {what} {key[1]}: {exc}; running eager")
             return None
         self.functions[key] = fn
         return fn

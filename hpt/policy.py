@@ -143,8 +143,12 @@ class Policy(nn.Module):
         lead = images.shape[:-3]
         flat = images.reshape(-1, *images.shape[-3:])
         if enc.frozen:
-            with torch.no_grad():
-                feats = enc(flat)
+            feats = None
+            if self.fast is not None and not torch.is_grad_enabled():
+                feats = self.fast.encode(enc, flat)  # BatchNorm folded into the convolutions
+            if feats is None:
+                with torch.no_grad():
+                    feats = enc(flat)
         else:
             feats = enc(flat)
         return feats.reshape(*lead, *feats.shape[1:])
@@ -208,8 +212,8 @@ class Policy(nn.Module):
         return self
 
     def train(self, mode: bool = True) -> "Policy":
-        if getattr(self, "fast", None) is not None:
-            self.fast.clear()  # optimised functions hold frozen copies of the weights
+        if mode and getattr(self, "fast", None) is not None:
+            self.fast.clear()  # optimised functions hold frozen copies of weights that training will change
         return super().train(mode)
 
     # ---- closed loop ---------------------------------------------------------------------------

@@ -114,3 +114,19 @@ def test_hpt_imports_no_simulator():
             "('envs', 'mujoco', 'metaworld', 'robosuite', 'pybullet', 'mani_skill', 'sapien', 'ray')])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_traced_inference_matches_eager_for_encoder_and_policy():
+    emb = {"toy_arm": EmbodimentConfig(6, 3, ["front"], 32)}
+    policy = Policy(ModelConfig(size="small", num_blocks=1, encoder="resnet18", embodiments=emb),
+                    pretrained_encoder=False).eval()
+    images = torch.randint(0, 255, (2, 32, 32, 3), dtype=torch.uint8)
+    state = torch.randn(2, 2, 6)
+    with torch.inference_mode():
+        feats = policy.encode_images(images)
+        chunk = policy.predict("toy_arm", state, torch.stack([feats, feats], 1)[:, :, None])
+        policy.optimize("trace")
+        fast_feats = policy.encode_images(images)
+        fast_chunk = policy.predict("toy_arm", state, torch.stack([fast_feats, fast_feats], 1)[:, :, None])
+    assert torch.allclose(feats, fast_feats, atol=1e-4) and torch.allclose(chunk, fast_chunk, atol=1e-5)
+    assert {k[0] for k in policy.fast.functions} == {"encoder", "toy_arm"} and not policy.fast.failed
