@@ -1,7 +1,7 @@
 """The evaluation driver: build -> schedule -> collect -> write.
 
-Each simulator worker runs one episode at a time and gets the next the moment it reports back, so
-no env waits for the slowest episode of a batch. The driver watches heartbeats: a worker stuck in a
+Each simulator worker runs one episode at a time with the next one already queued behind it, so an
+env starts its next episode the moment one ends and never waits for the slowest episode of a batch. The driver watches heartbeats: a worker stuck in a
 step longer than the step timeout is killed and restarted by Ray, and its episode goes back to the
 queue with the same seed, at most `retries` times, then is recorded as a simulator error.
 """
@@ -77,7 +77,7 @@ class _Run:
         self.plan, self.config, self.store, self.progress = plan, plan.config, store, progress
         cluster.connect(self.config.address)
         self.recorded = 0
-        self.servers = self._start_policy_servers()
+        self.servers: dict[str, Any] = {}
         self.workers: list[Any] = []
         self.busy: dict[Any, tuple[int, EpisodeTask, float]] = {}  # ref -> (worker, task, submitted)
         self.in_flight: dict[int, list[Any]] = defaultdict(list)  # worker -> its refs, oldest first
@@ -138,6 +138,7 @@ class _Run:
     def execute(self, todo: list[EpisodeTask]) -> None:
         import ray
 
+        self.servers = self._start_policy_servers()
         self._start_workers(self._worker_count(len(todo)))
         queue = deque(todo)
         next_heartbeat = time.monotonic() + HEARTBEAT_EVERY_S
