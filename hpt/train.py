@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from hpt.checkpoint import CONFIG, load_checkpoint, load_train_state, pick_device, read_config
+from hpt.checkpoint import CONFIG, load_checkpoint, load_train_state, pick_device
 from hpt.config import HEADS, ModelConfig
 from hpt.data import (DomainData, Mixture, check_same_embodiment, fit_normalizers, load_domain_data, open_dataset,
                       to_tensors)
