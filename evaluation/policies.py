@@ -64,10 +64,12 @@ def parse_policy(text: str) -> PolicyRef:
 def load_checkpoint_ref(path: Path) -> PolicyRef:
     """Read a checkpoint's embodiments through hpt's loader, before any simulator starts."""
     try:
-        import hpt
+        # hpt.Policy by its module: `import hpt` alone can resolve to a bare namespace package in an
+        # editable install made before hpt/__init__.py existed.
+        from hpt.policy import Policy
     except ImportError as exc:
         raise ImportError(f"evaluating checkpoint {str(path)!r} needs the hpt package: {exc}") from None
-    policy = hpt.Policy.load(str(path), device="cpu")
+    policy = Policy.load(str(path), device="cpu")
     embodiments = {d: dict(v) for d, v in policy.embodiments.items()}
     name = path.resolve().name
     if name in (EXPERT, RANDOM):

@@ -20,14 +20,14 @@ class PolicyServer:
     """Async actor body; create with `policy_server_actor(...)`."""
 
     def __init__(self, files: dict[str, bytes], device: str | None = None, max_wait_s: float = 0.02):
-        import hpt
+        from hpt.policy import Policy  # by module, as in evaluation.policies
 
         # The checkpoint travels as bytes through the object store (put once), so workers on other
         # nodes need no shared filesystem.
         self._dir = tempfile.mkdtemp(prefix="farm-ckpt-")
         for name, data in files.items():
             (Path(self._dir) / name).write_bytes(data)
-        self.policy = hpt.Policy.load(self._dir, device=device)
+        self.policy = Policy.load(self._dir, device=device)
         self.max_wait_s = max_wait_s
         self._active: dict[str, set[int]] = defaultdict(set)
         self._pending: dict[str, list[tuple[int, dict, asyncio.Future]]] = defaultdict(list)
