@@ -1,6 +1,9 @@
 """End to end on the template arm through real Ray: records, resume, videos, reports, the CLI."""
 import csv
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -74,6 +77,11 @@ def test_farm_eval_and_farm_report_write_every_format(ray_local, tmp_path, monke
     (out / "report.md").unlink()
     assert main(["report", str(out)]) == 0
     assert "Paired comparisons" in capsys.readouterr().out and (out / "report.md").exists()
+    # The installed console script, from outside the repository (imports resolve through the install).
+    farm_script = Path(sys.executable).parent / "farm"
+    done = subprocess.run([str(farm_script), "report", str(out)], cwd=tmp_path, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "| random | template/planar2/reach | 0.0 |" in done.stdout
     assert main(["eval", "--policy", "expert", "--env", "template/planar2/rech", "--episodes", "1",
                  "--out", str(tmp_path / "bad")]) == 2
     assert "did you mean 'template/planar2/reach'" in capsys.readouterr().err
