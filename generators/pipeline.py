@@ -69,6 +69,7 @@ class EnvGeneration:
         self._started = time.perf_counter()
         self._attempted_at_start = self.writer.attempted
         self.progress = _progress_bar(plan, self.writer, progress_position, progress)
+        self.show_log = progress and self.progress is None
 
     @property
     def done(self) -> bool:
@@ -83,6 +84,8 @@ class EnvGeneration:
         return w.kept + len(self._kept_waiting) + len(self._in_flight) < self.plan.episodes
 
     def next_job(self) -> EpisodeJob:
+        if self._next == self._attempted_at_start:
+            self._started = time.perf_counter()  # rates count from the first episode, not from Ray start-up
         index = self._next
         self._next += 1
         self._in_flight.add(index)
@@ -115,16 +118,24 @@ class EnvGeneration:
                 f"{self.plan.env_id}: its first {len(self.errors)} episodes raised, e.g. {self.errors[0]}\n{detail}"
             )
 
+    def status_line(self, eta: bool = True) -> str:
+        """`kept k/n, k of a attempted (s% ok), r ep/s, ETA t s`."""
+        w = self.writer
+        elapsed = max(time.perf_counter() - self._started, 1e-9)
+        attempts_rate = (w.attempted - self._attempted_at_start) / elapsed
+        ok = w.kept / max(w.attempted, 1)
+        line = f"kept {w.kept}/{self.plan.episodes}, {w.kept} of {w.attempted} attempted ({100 * ok:.0f}% ok), " \
+               f"{attempts_rate:.2f} ep/s"
+        if eta and attempts_rate > 0 and ok > 0:
+            line += f", ETA {(self.plan.episodes - w.kept) / (attempts_rate * ok):.0f} s"
+        return line
+
     def _show(self) -> None:
         w, bar = self.writer, self.progress
         if bar is None:
             return
-        attempted = max(w.attempted, 1)
-        elapsed = max(time.perf_counter() - self._started, 1e-9)
-        rate = (w.attempted - self._attempted_at_start) / elapsed
-        bar.set_postfix_str(f"kept {w.kept}/{w.attempted} attempted, {100.0 * w.kept / attempted:.0f}% ok, "
-                            f"{rate:.2f} ep/s", refresh=False)
-        bar.update(w.kept - bar.n)  # update() honours mininterval; a pipe gets a line every 10 s
+        bar.set_postfix_str(self.status_line(eta=False).split(", ", 1)[1], refresh=False)  # tqdm shows kept + ETA
+        bar.update(w.kept - bar.n)  # update() honours mininterval
 
     def finish(self) -> dict[str, Any]:
         manifest = self.writer.finish()
@@ -138,18 +149,37 @@ class EnvGeneration:
 def _progress_bar(plan: EnvPlan, writer: DatasetWriter, position: int, enabled: bool):
     from tqdm import tqdm
 
-    if not enabled:
-        return None
+    if not enabled or not sys.stderr.isatty():
+        return None  # a log file gets LogProgress's plain lines instead of cursor-moving bars
     return tqdm(total=plan.episodes, initial=writer.kept, desc=plan.env_id, unit="ep", position=position,
-                file=sys.stderr, leave=True, dynamic_ncols=True, mininterval=0.5 if sys.stderr.isatty() else 10.0)
+                file=sys.stderr, leave=True, dynamic_ncols=True, mininterval=0.5)
+
+
+class LogProgress:
+    """Progress for logs (stderr not a terminal): one line per unfinished env every `interval` s."""
+
+    def __init__(self, interval: float = 10.0):
+        self.interval = interval
+        self._last = time.perf_counter()
+
+    def __call__(self, generations: list[EnvGeneration]) -> None:
+        now = time.perf_counter()
+        if now - self._last < self.interval:
+            return
+        self._last = now
+        for g in generations:
+            if not g.done:
+                print(f"{g.plan.env_id}: {g.status_line()}", file=sys.stderr, flush=True)
 
 
 class MixtureSource:
     """JobSource over several envs: work from the first env (in plan order) that still needs some."""
 
-    def __init__(self, generations: list[EnvGeneration], on_commit: Callable[[EnvGeneration], None] | None = None):
+    def __init__(self, generations: list[EnvGeneration], on_commit: Callable[[EnvGeneration], None] | None = None,
+                 log_progress: LogProgress | None = None):
         self.generations = {g.plan.env_id: g for g in generations}
         self._on_commit = on_commit
+        self._log = log_progress
 
     def next_job(self) -> EpisodeJob | None:
         for g in self.generations.values():
@@ -160,6 +190,8 @@ class MixtureSource:
     def on_outcome(self, outcome: EpisodeOutcome) -> None:
         g = self.generations[outcome.job.env_id]
         g.commit(outcome)
+        if self._log is not None:
+            self._log(list(self.generations.values()))
         if self._on_commit is not None:
             self._on_commit(g)
 
@@ -249,7 +281,8 @@ def _run(pool, pending, on_pool, on_commit, in_flight_per_worker):
 
     if on_pool is not None:
         on_pool(pool)
-    return run_episodes(pool, MixtureSource(pending, on_commit), in_flight_per_worker=in_flight_per_worker)
+    log = LogProgress() if any(g.show_log for g in pending) else None
+    return run_episodes(pool, MixtureSource(pending, on_commit, log), in_flight_per_worker=in_flight_per_worker)
 
 
 def _attempts_left(generations: list[EnvGeneration]) -> int:
