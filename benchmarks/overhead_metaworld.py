@@ -8,8 +8,9 @@ and stepped directly, rendering with its own renderer (`render_mode="rgb_array"`
 farm env does the same work through `envs.make`: one camera at the same size, and for the
 like-for-like number Meta-World's own look (shadows, reflections); the farm's cheaper defaults
 (no shadows, no reflections) are reported beside it. The two run in alternating blocks so that
-load from other processes falls on both alike; rates use CPU time (the software renderer's
-threads included), wall-clock rates are reported too. Prints JSON.
+load from other processes falls on both alike, and each rate comes from its least disturbed
+(fastest) block; rates use CPU time (the software renderer's threads included), wall-clock rates
+are reported too. Prints JSON.
 """
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ import envs  # noqa: E402  (sets MUJOCO_GL before mujoco is imported)
 
 TASK = "pick-place-v3"
 CAMERA = "corner"
-BLOCKS = 5
+BLOCKS = 10
 
 
 def native_env(render: bool, size: int):
@@ -88,18 +89,18 @@ def measure(steps: int, render: bool, size: int = 128) -> dict:
         runs["farm_defaults"] = (farm_env(steps, render, size, metaworld_look=False), _farm_block)
     for env, block in runs.values():  # warm-up: GL context, first frame
         block(env, actions[:2])
-    totals = {name: np.zeros(2) for name in runs}
+    per_step = {name: [] for name in runs}  # (wall, cpu) seconds per step, one entry per block
     for chunk in blocks:
         for name, (env, block) in runs.items():
-            totals[name] += _timed(lambda: block(env, chunk))
+            per_step[name].append(np.array(_timed(lambda: block(env, chunk))) / len(chunk))
     for env, _ in runs.values():
         env.close()
-    return _report(steps, render, size, totals)
+    return _report(steps, render, size, {name: np.min(times, axis=0) for name, times in per_step.items()})
 
 
-def _report(steps: int, render: bool, size: int, totals: dict) -> dict:
-    rate = {name: {"steps_per_s_cpu": round(steps / t[1], 1), "steps_per_s_wall": round(steps / t[0], 1)}
-            for name, t in totals.items()}
+def _report(steps: int, render: bool, size: int, best: dict) -> dict:
+    rate = {name: {"steps_per_s_cpu": round(1 / t[1], 1), "steps_per_s_wall": round(1 / t[0], 1)}
+            for name, t in best.items()}
     ratio = rate["farm"]["steps_per_s_cpu"] / rate["native"]["steps_per_s_cpu"]
     out = {
         "task": TASK,
