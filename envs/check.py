@@ -120,7 +120,9 @@ def check(env, steps: int = 5, gymnasium_checker: bool = True) -> list[str]:
     """Run every conformance check on `env` (a FarmEnv from envs.make); closes it at the end."""
     env = getattr(env, "unwrapped", env)
     checks: list[tuple[str, Callable[[], None]]] = []
-    if gymnasium_checker:
+    # Gymnasium's checker rejects an empty Dict space, which is what state-only envs (no cameras) have;
+    # the farm's own checks below cover those envs.
+    if gymnasium_checker and env.render_images:
         checks.append(("gymnasium", lambda: _gymnasium(env)))
     checks += [
         ("observation_contract", lambda: check_observation_contract(env, steps)),
