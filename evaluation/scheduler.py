@@ -116,7 +116,7 @@ class _Run:
             # worker per core that oversubscribes every core. Split the cores between workers instead.
             threads = max(1, int(ray.cluster_resources().get("CPU", 1)) // n)
         self.workers = [
-            simulator_worker_actor(i, env_modules=modules, servers=self.servers, render_threads=threads or None)
+            simulator_worker_actor(i, env_modules=modules, render_threads=threads or None)
             for i in range(n)
         ]
         # Wait for every worker to start, so a slow start is never taken for a hung step and a
@@ -166,7 +166,7 @@ class _Run:
     def _submit(self, worker: int, queue: deque) -> None:
         task = _take(queue, self.last_env.get(worker))
         self.last_env[worker] = task.env
-        ref = self.workers[worker].run_episode.remote(task)
+        ref = self.workers[worker].run_episode.remote(task, self.servers.get(task.policy))
         self.busy[ref] = (worker, task, time.monotonic())
         self.in_flight[worker].append(ref)
 

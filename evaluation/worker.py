@@ -47,8 +47,7 @@ class EpisodeOutcome:
 class SimulatorWorker:
     """Actor body; create with `simulator_worker_actor(...)`."""
 
-    def __init__(self, slot: int, env_modules: tuple[str, ...] = (), servers: dict | None = None,
-                 render_threads: int | None = None):
+    def __init__(self, slot: int, env_modules: tuple[str, ...] = (), render_threads: int | None = None):
         if render_threads:
             # Mesa's llvmpipe reads this when the first GL context is made: how many threads one
             # frame may use. Workers x threads should match the cores, not exceed them.
@@ -59,7 +58,6 @@ class SimulatorWorker:
 
         envs.load_all()
         self.slot = slot
-        self.servers = servers or {}
         self.name = f"{socket.gethostname()}:{os.getpid()}"
         self._envs: OrderedDict[str, Any] = OrderedDict()
         self._phase: str | None = None
@@ -92,21 +90,25 @@ class SimulatorWorker:
         return {"phase": self._phase, "busy_s": busy, "doing": self._doing, "worker": self.name}
 
     @ray.method(concurrency_group="episodes")
-    def run_episode(self, task: EpisodeTask) -> EpisodeOutcome:
-        """Run `task` from env.reset(seed) to termination/truncation and say how it went."""
+    def run_episode(self, task: EpisodeTask, server=None) -> EpisodeOutcome:
+        """Run `task` from env.reset(seed) to termination/truncation and say how it went.
+
+        `server` is the PolicyServer of a checkpoint policy (handed with each episode rather than to
+        the constructor, so a restarted worker needs nothing that may have left the object store).
+        """
         start = time.perf_counter()
         self._doing = str(task.key)
         try:
-            return self._run(task, start)
+            return self._run(task, server, start)
         finally:
             self._phase, self._doing = None, ""
 
-    def _run(self, task: EpisodeTask, start: float) -> EpisodeOutcome:
+    def _run(self, task: EpisodeTask, server, start: float) -> EpisodeOutcome:
         config = video_config(task) if task.video else task.env_config
         try:
             self._enter("make")
             env = self._env(task.env, config)
-            actor = self._policy(task, env)
+            actor = self._policy(task, env, server)
         except Exception as exc:  # env creation failing is a simulator failure: retry elsewhere/later
             return self._outcome(SIM_ERROR, None, 0.0, 0, start, f"env creation: {_describe(exc)}", retryable=True)
         start = time.perf_counter()  # an episode's wall time is its own, not its env's creation
@@ -153,12 +155,12 @@ class SimulatorWorker:
         except ValueError as exc:
             raise PolicyFailure(f"policy action rejected: {exc}") from None
 
-    def _policy(self, task: EpisodeTask, env):
+    def _policy(self, task: EpisodeTask, env, server):
         if task.policy_kind == RANDOM:
             return RandomActor(env)
         if task.policy_kind == EXPERT:
             return ExpertActor(env, task.env)
-        return ServedActor(self.servers[task.policy], self.slot, env.unwrapped.embodiment.domain)
+        return ServedActor(server, self.slot, env.unwrapped.embodiment.domain)
 
     def _env(self, env_id: str, config: dict[str, Any]):
         import envs
@@ -212,10 +214,10 @@ def _end_quietly(actor) -> None:
         pass
 
 
-def simulator_worker_actor(slot: int, *, env_modules=(), servers=None, render_threads=None, **options):
+def simulator_worker_actor(slot: int, *, env_modules=(), render_threads=None, **options):
     """Start one SimulatorWorker; Ray restarts it after a crash (the scheduler re-runs its episode)."""
     import cluster
 
     cls = ray.remote(concurrency_groups={"episodes": 1, "watch": 1})(SimulatorWorker)
     opts = cluster.actor_options(**options)
-    return cls.options(**opts).remote(slot, tuple(env_modules), servers, render_threads)
+    return cls.options(**opts).remote(slot, tuple(env_modules), render_threads)
