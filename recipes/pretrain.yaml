@@ -13,6 +13,7 @@ envs:
   - env: robosuite/*/Lift
   - env: robosuite/*/Stack
   - env: robosuite/*/PickPlaceCan
+  - env: robosuite/*/Door
   - env: pybullet/*/pick-cube
   - env: pybullet/*/place-cube
   - env: maniskill/panda/*
