@@ -141,6 +141,7 @@ class _Run:
         self.servers = self._start_policy_servers()
         self._start_workers(self._worker_count(len(todo)))
         queue = deque(todo)
+        self._prepare_envs(queue)
         next_heartbeat = time.monotonic() + HEARTBEAT_EVERY_S
         while queue or self.busy or self.recovering:
             self._fill(queue)
@@ -154,6 +155,17 @@ class _Run:
             if time.monotonic() >= next_heartbeat:
                 self._watch_heartbeats()
                 next_heartbeat = time.monotonic() + HEARTBEAT_EVERY_S
+
+    def _prepare_envs(self, queue: deque) -> None:
+        """Every worker creates the env of its first episode at the same time, before any episode runs
+        (env creation takes seconds; done lazily, the last worker would start that much later)."""
+        import ray
+
+        firsts = [queue[i] for i in range(min(len(self.workers), len(queue)))]
+        try:
+            ray.get([self.workers[w].prepare.remote(task) for w, task in enumerate(firsts)], timeout=MAKE_TIMEOUT_S)
+        except (ray.exceptions.GetTimeoutError, ray.exceptions.RayActorError):
+            pass  # a worker that hangs or dies here is handled like one that does so in an episode
 
     def _fill(self, queue: deque) -> None:
         """Keep PIPELINE episodes queued on every live worker: the next one starts the moment one ends."""

@@ -83,6 +83,18 @@ class SimulatorWorker:
                 missing[env_id] = reason
         return missing
 
+    @ray.method(concurrency_group="episodes")
+    def prepare(self, task: EpisodeTask) -> str | None:
+        """Create the env `task` needs ahead of its episode; returns why not (it is retried then)."""
+        try:
+            self._enter("make")
+            self._env(task.env, video_config(task) if task.video else task.env_config)
+            return None
+        except Exception as exc:  # the episode itself will hit this again and record it properly
+            return _describe(exc)
+        finally:
+            self._phase = None
+
     @ray.method(concurrency_group="watch")
     def heartbeat(self) -> dict[str, Any]:
         """The current phase ("make", "reset", "step", "policy" or None) and how long it has lasted."""
