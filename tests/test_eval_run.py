@@ -88,9 +88,21 @@ def test_farm_eval_and_farm_report_write_every_format(ray_local, tmp_path, monke
 
 
 def test_workers_that_cannot_make_an_env_fail_the_run_before_any_episode(ray_local, tmp_path):
-    # The env is registered in this process only (no env_modules): workers do not know it.
-    with pytest.raises(KeyError, match="Ray workers cannot make 'template/planar2/reach'.*FARM_ENV_MODULES"):
-        evaluate(EvalConfig(policies=["expert"], envs=[ENV], out=str(tmp_path), episodes=1, workers=1))
+    # An env registered in this test process only: no module the workers import defines it, whatever
+    # FARM_ENV_MODULES the shared Ray was started with.
+    import envs
+    from envs._template.template import PLANAR2, Planar2Env
+    from envs.registry import _REGISTRY
+
+    local_id = "template/planar2/local-only"
+    envs.register(PLANAR2, [envs.TaskSpec("local-only", "reach", 20)], requires=("mujoco",))(
+        type("LocalOnlyEnv", (Planar2Env,), {})
+    )
+    try:
+        with pytest.raises(KeyError, match=f"Ray workers cannot make '{local_id}'.*FARM_ENV_MODULES"):
+            evaluate(EvalConfig(policies=["random"], envs=[local_id], out=str(tmp_path), episodes=1, workers=1))
+    finally:
+        _REGISTRY.pop(local_id, None)
     assert read_records(tmp_path) == []
 
 
