@@ -22,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import envs  # noqa: E402
 from envs.robosuite import (  # noqa: E402
+    ARMS,
     BUILD_SEED,
     CAMERAS,
     CONTROL_HZ,
@@ -55,7 +56,7 @@ def _time_raw(env_id: str, actions: np.ndarray, render: bool, size: int) -> tupl
     import robosuite
 
     spec = envs.spec(env_id)
-    robot = spec.embodiment.robot_model
+    robot = ARMS[spec.embodiment.robot][0]
     env = robosuite.make(
         spec.task.name, robots=robot, controller_configs=controller_config(robot), has_renderer=False,
         has_offscreen_renderer=render, use_camera_obs=render, camera_names=list(CAMERAS),

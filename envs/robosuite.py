@@ -65,7 +65,7 @@ def arm_spec(arm: str) -> EmbodimentSpec:
         action_high=(1.0,) * 7,
         cameras=CAMERAS,
         control_hz=CONTROL_HZ,
-        robot_model=robot,
+        robot_model=arm,  # the physical robot, named as other families name it ("panda", "sawyer")
         description=f"robosuite 1.5 {robot} with its default gripper, OSC_POSE delta control",
     )
 
@@ -95,7 +95,7 @@ class RobosuiteEnv(FarmEnv):
         import robosuite
 
         _quiet_robosuite()
-        robot = self.embodiment.robot_model
+        robot = ARMS[self.embodiment.robot][0]  # robosuite's robot class name
         self.rs = robosuite.make(
             self.env_spec.task.name,
             robots=robot,

@@ -20,7 +20,9 @@ def test_five_families_many_embodiments_all_available_here():
     assert {s.sim for s in specs} == FAMILIES
     assert len(specs) >= 80
     assert len({s.embodiment.name for s in specs}) >= 12
-    assert len({s.embodiment.robot_model for s in specs}) >= 8
+    models = {s.embodiment.robot_model for s in specs}
+    assert len(models) >= 8
+    assert all(m == m.lower() for m in models), "robot_model names are lower-case, shared across sims"
     unavailable = [s.unavailable_reason() for s in specs if not s.available]
     assert not unavailable, unavailable[:3]
 
