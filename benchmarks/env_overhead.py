@@ -49,9 +49,13 @@ def main() -> int:
                 entry[key] = {"error": f"{type(exc).__name__}: {exc}"}
         results["families"][family] = entry
         print(f"{family}: done", file=sys.stderr)
-    overheads = [
-        e[k]["overhead"] for e in results["families"].values() for k in e if "overhead" in e[k]
-    ]
+    overheads = []
+    for entry in results["families"].values():
+        for run in entry.values():
+            if "overhead" not in run and "ratio_farm_to_native" in run:
+                run["overhead"] = round(1 - run["ratio_farm_to_native"], 3)
+            if "overhead" in run:
+                overheads.append(run["overhead"])
     results["max_overhead"] = max(overheads) if overheads else None
     results["goal"] = "overhead < 0.10 per family"
     print(json.dumps(results, indent=1))
