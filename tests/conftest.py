@@ -19,3 +19,14 @@ def ray_local():
     cluster.connect(num_cpus=2)
     yield ray
     cluster.shutdown()
+
+
+@pytest.fixture
+def clean_registry():
+    """Envs a test registers are removed after it."""
+    from envs.registry import _REGISTRY
+
+    before = dict(_REGISTRY)
+    yield
+    _REGISTRY.clear()
+    _REGISTRY.update(before)

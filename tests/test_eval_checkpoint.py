@@ -84,18 +84,7 @@ def test_the_policy_server_batches_every_active_env_into_one_forward_pass(checkp
     assert stats["batches"] == 2 and stats["rows"] == 5 and waited < 2.0
 
 
-@pytest.fixture
-def scratch_registry():
-    """Envs registered by a test are removed after it."""
-    from envs.registry import _REGISTRY
-
-    before = dict(_REGISTRY)
-    yield
-    _REGISTRY.clear()
-    _REGISTRY.update(before)
-
-
-def test_checkpoint_mismatches_fail_before_any_rollout(checkpoint, tmp_path, scratch_registry):
+def test_checkpoint_mismatches_fail_before_any_rollout(checkpoint, tmp_path, clean_registry):
     def plan(env_id):
         return build_plan(EvalConfig(policies=[str(checkpoint)], envs=[env_id], out=str(tmp_path), episodes=1))
 

@@ -4,16 +4,7 @@ import sys
 import pytest
 
 import envs
-from envs.registry import _REGISTRY
 from farm.cli import main
-
-
-@pytest.fixture
-def clean_registry():
-    before = dict(_REGISTRY)
-    yield
-    _REGISTRY.clear()
-    _REGISTRY.update(before)
 
 
 def test_scaffolded_embodiment_registers_and_passes_check(tmp_path, clean_registry, capsys):

@@ -7,21 +7,12 @@ import pytest
 
 import envs
 from envs.base import FarmEnv
-from envs.registry import _REGISTRY
 from envs.spec import EmbodimentSpec, TaskSpec
 
 TOY = EmbodimentSpec(
     sim="toy", robot="bot", state_names=("x",), action_names=("u",), action_space_kind="joint_delta",
     action_low=(-1.0,), action_high=(1.0,), cameras=("cam",), control_hz=10.0,
 )
-
-
-@pytest.fixture
-def clean_registry():
-    before = dict(_REGISTRY)
-    yield
-    _REGISTRY.clear()
-    _REGISTRY.update(before)
 
 
 def test_unknown_id_suggests_closest():
