@@ -21,6 +21,19 @@ from hpt.normalizer import Normalizer, merge_stats
 VAL_RATIO = 0.1
 
 
+def expand_dataset_dirs(paths: list[str]) -> list[str]:
+    """Each path as given if it is a dataset; a parent of datasets (a `farm generate --out`) as its datasets."""
+    out: list[str] = []
+    for p in paths:
+        d = Path(p)
+        children = sorted(c for c in d.iterdir() if (c / "manifest.json").is_file()) if d.is_dir() else []
+        if (d / "manifest.json").is_file() or not children:
+            out.append(str(p))  # open_dataset reports what is wrong with a non-dataset
+        else:
+            out.extend(str(c) for c in children)
+    return out
+
+
 def open_dataset(directory: str | Path) -> FarmDataset:
     """A FarmDataset with stats, or a clear error naming the directory and the fix."""
     d = Path(directory)

@@ -24,9 +24,7 @@ $farm generate "${gen_args[@]}" --episodes "${DEMO_EPISODES:-16}" --image-size 6
 $farm verify "$out/data"
 
 echo "== 4/6 pre-train HPT-small on the union of the datasets -> $out/ckpt"
-data_args=()
-for d in "$out"/data/*/; do data_args+=(--data "$d"); done
-$farm train "${data_args[@]}" --model small --encoder cnn --steps "${DEMO_TRAIN_STEPS:-400}" \
+$farm train --data "$out/data" --model small --encoder cnn --steps "${DEMO_TRAIN_STEPS:-400}" \
   --batch-size 32 --out "$out/ckpt"
 
 echo "== 5/6 closed-loop evaluation: HPT checkpoint vs scripted expert vs random, same seeds"

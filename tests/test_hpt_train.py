@@ -231,3 +231,17 @@ def test_frozen_encoder_features_are_cached_next_to_the_dataset(tmp_path, monkey
 
     monkeypatch.setattr(hpt.features, "encode_frames", no_encoding)
     train(TrainConfig(out=str(tmp_path / "b"), **cfg))
+
+
+def test_data_may_name_a_generate_output_of_several_datasets(tmp_path):
+    from hpt.data import expand_dataset_dirs
+
+    for name in ("metaworld__sawyer__reach-v3", "pybullet__kuka__pick-cube"):
+        (tmp_path / "out" / name).mkdir(parents=True)
+        (tmp_path / "out" / name / "manifest.json").write_text("{}")
+    (tmp_path / "out" / "not-a-dataset").mkdir()
+    one = str(tmp_path / "out" / "pybullet__kuka__pick-cube")
+    assert expand_dataset_dirs([str(tmp_path / "out")]) == [
+        str(tmp_path / "out" / "metaworld__sawyer__reach-v3"), one]
+    assert expand_dataset_dirs([one]) == [one]
+    assert expand_dataset_dirs([str(tmp_path / "missing")]) == [str(tmp_path / "missing")]

@@ -12,7 +12,7 @@ def add_arguments(parser) -> None:
 
     p = parser
     p.add_argument("--data", action="append", required=True, metavar="DIR",
-                   help="dataset directory (repeat for several; one stem and head per embodiment)")
+                   help="dataset directory, or a `farm generate --out` directory of several (repeatable; one stem and head per embodiment)")
     p.add_argument("--out", required=True, metavar="CKPT", help="checkpoint directory to write")
     p.add_argument("--model", default="small", choices=list(TRUNK_SIZES), help="trunk size (default small)")
     p.add_argument("--steps", type=int, default=1000)
@@ -42,10 +42,12 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    from hpt.data import expand_dataset_dirs
     from hpt.train import TrainConfig, train
 
     cfg = TrainConfig(
-        data=args.data, out=args.out, model=args.model, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+        data=expand_dataset_dirs(args.data), out=args.out, model=args.model, steps=args.steps,
+        batch_size=args.batch_size, lr=args.lr,
         weight_decay=args.weight_decay, warmup_steps=args.warmup_steps, grad_clip=args.grad_clip or None,
         val_every=args.val_every, save_every=args.save_every, seed=args.seed, device=args.device, init=args.init,
         freeze_trunk=args.freeze_trunk, no_trunk=args.no_trunk, head=args.head, encoder=args.encoder,
