@@ -16,7 +16,6 @@ import json
 import os
 import platform
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -24,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import numpy as np  # noqa: E402
 
 import envs  # noqa: E402  (sets MUJOCO_GL before mujoco is imported)
+from benchmarks.timing import step_all, timed  # noqa: E402
 
 DEFAULT_ENV = "gymnasium/fetch/push"
 BLOCKS = 10
@@ -52,24 +52,6 @@ def farm_env(env_id: str, steps: int, render: bool, size: int, native_look: bool
     return env
 
 
-def _native_block(env, actions, render: bool) -> None:
-    for action in actions:
-        env.step(action)
-        if render:
-            env.render()
-
-
-def _farm_block(env, actions) -> None:
-    for action in actions:
-        env.step(action)
-
-
-def _timed(fn) -> tuple[float, float]:
-    wall, cpu = time.perf_counter(), time.process_time()
-    fn()
-    return time.perf_counter() - wall, time.process_time() - cpu
-
-
 def measure(steps: int, render: bool, env_id: str = DEFAULT_ENV, size: int = 128) -> dict:
     """Steps/s of the Gymnasium-Robotics env and of `envs.make`'s env on the same `steps` actions."""
     if steps < BLOCKS:
@@ -81,18 +63,18 @@ def measure(steps: int, render: bool, env_id: str = DEFAULT_ENV, size: int = 128
     farm_actions = np.random.default_rng(0).uniform(-1, 1, (steps,) + farm.action_space.shape).astype(np.float32)
     native_actions = np.stack([farm.unwrapped._native_action(a) for a in farm_actions])
     runs = {
-        "native": (native, lambda a: _native_block(native, a, render), native_actions),
-        "farm": (farm, lambda a: _farm_block(farm, a), farm_actions),
+        "native": (native, lambda a: step_all(native, a, render), native_actions),
+        "farm": (farm, lambda a: step_all(farm, a), farm_actions),
     }
     if render:
         defaults = farm_env(env_id, steps, render, size, native_look=False)
-        runs["farm_defaults"] = (defaults, lambda a: _farm_block(defaults, a), farm_actions)
+        runs["farm_defaults"] = (defaults, lambda a: step_all(defaults, a), farm_actions)
     for _, block, actions in runs.values():  # warm-up: GL context, first frame
         block(actions[:2])
     totals = {name: np.zeros(2) for name in runs}
     for i in range(BLOCKS):
         for name, (_, block, actions) in runs.items():
-            totals[name] += _timed(lambda: block(np.array_split(actions, BLOCKS)[i]))
+            totals[name] += timed(lambda: block(np.array_split(actions, BLOCKS)[i]))
     for env, _, _ in runs.values():
         env.close()
     return _report(env_id, gym_id, steps, render, size, totals)

@@ -19,7 +19,6 @@ import json
 import os
 import platform
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -27,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import numpy as np  # noqa: E402
 
 import envs  # noqa: E402  (sets MUJOCO_GL before mujoco is imported)
+from benchmarks.timing import step_all, timed  # noqa: E402
 
 TASK = "pick-place-v3"
 CAMERA = "corner"
@@ -57,24 +57,6 @@ def farm_env(steps: int, render: bool, size: int, metaworld_look: bool):
     return env
 
 
-def _native_block(env, actions, render: bool) -> None:
-    for action in actions:
-        env.step(action)
-        if render:
-            env.render()
-
-
-def _farm_block(env, actions) -> None:
-    for action in actions:
-        env.step(action)
-
-
-def _timed(fn) -> tuple[float, float]:
-    wall, cpu = time.perf_counter(), time.process_time()
-    fn()
-    return time.perf_counter() - wall, time.process_time() - cpu
-
-
 def measure(steps: int, render: bool, size: int = 128) -> dict:
     """Steps/s of Meta-World's env class and of `envs.make`'s env on the same `steps` actions."""
     if steps < BLOCKS:
@@ -82,17 +64,17 @@ def measure(steps: int, render: bool, size: int = 128) -> dict:
     actions = np.random.default_rng(0).uniform(-1, 1, (steps, 4)).astype(np.float32)
     blocks = np.array_split(actions, BLOCKS)
     runs = {
-        "native": (native_env(render, size), lambda env, a: _native_block(env, a, render)),
-        "farm": (farm_env(steps, render, size, metaworld_look=True), _farm_block),
+        "native": (native_env(render, size), lambda env, a: step_all(env, a, render)),
+        "farm": (farm_env(steps, render, size, metaworld_look=True), step_all),
     }
     if render:
-        runs["farm_defaults"] = (farm_env(steps, render, size, metaworld_look=False), _farm_block)
+        runs["farm_defaults"] = (farm_env(steps, render, size, metaworld_look=False), step_all)
     for env, block in runs.values():  # warm-up: GL context, first frame
         block(env, actions[:2])
     per_step = {name: [] for name in runs}  # (wall, cpu) seconds per step, one entry per block
     for chunk in blocks:
         for name, (env, block) in runs.items():
-            per_step[name].append(np.array(_timed(lambda: block(env, chunk))) / len(chunk))
+            per_step[name].append(np.array(timed(lambda: block(env, chunk))) / len(chunk))
     for env, _ in runs.values():
         env.close()
     return _report(steps, render, size, {name: np.min(times, axis=0) for name, times in per_step.items()})

@@ -17,7 +17,6 @@ import json
 import os
 import platform
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -25,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import numpy as np  # noqa: E402
 
 import envs  # noqa: E402
+from benchmarks.timing import timed  # noqa: E402
 import envs.pybullet as pbf  # noqa: E402
 
 TASK = "place-cube"
@@ -125,12 +125,6 @@ def joint_targets(arm: str, actions: np.ndarray) -> list[tuple[np.ndarray, float
     return out
 
 
-def _timed(fn) -> np.ndarray:
-    wall, cpu = time.perf_counter(), time.process_time()
-    fn()
-    return np.array([time.perf_counter() - wall, time.process_time() - cpu])
-
-
 def measure(steps: int, render: bool, arm: str = "panda", size: int = 64) -> dict:
     """Steps/s of `envs.make("pybullet/<arm>/place-cube")` and of the raw scene on the same motion."""
     if steps < BLOCKS:
@@ -147,7 +141,7 @@ def measure(steps: int, render: bool, arm: str = "panda", size: int = 64) -> dic
             "native": lambda idx: [raw.step(*targets[i], render) for i in idx]}
     for k, idx in enumerate(np.array_split(np.arange(steps), BLOCKS)):
         for name in sorted(runs, reverse=k % 2 == 1):  # alternate which goes first
-            totals[name] += _timed(lambda: runs[name](idx))
+            totals[name] += timed(lambda: runs[name](idx))
     env.close()
     raw.close()
     return _report(arm, steps, render, size, totals)
