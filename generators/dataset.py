@@ -161,22 +161,81 @@ class ShardFile:
 
 
 def _write_demo(data: h5py.Group, k: int, ep: Episode) -> None:
-    g = data.create_group(f"demo_{k}")
-    g.attrs["num_samples"] = ep.num_samples
-    g.attrs["seed"] = int(ep.seed)
-    g.attrs["success"] = bool(ep.success)
-    g.attrs["info"] = json.dumps(ep.info)
-    obs = g.create_group("obs")
-    obs.create_dataset("state", data=np.asarray(ep.states, np.float32))
+    g = _group(data.id, f"demo_{k}")
+    _attr(g, "num_samples", ep.num_samples)
+    _attr(g, "seed", int(ep.seed))
+    _attr(g, "success", bool(ep.success))
+    _attr(g, "info", json.dumps(ep.info))
+    obs = _group(g, "obs")
+    _dataset(obs, "state", np.asarray(ep.states, np.float32))
     for cam, frames in ep.images.items():
         frames = np.asarray(frames, np.uint8)
-        obs.create_dataset(cam + IMAGE_SUFFIX, data=frames, chunks=(1,) + frames.shape[1:], compression="lzf")
-    g.create_dataset("actions", data=np.asarray(ep.actions, np.float32))
+        h5py.Group(obs).create_dataset(cam + IMAGE_SUFFIX, data=frames, chunks=(1,) + frames.shape[1:],
+                                       compression="lzf")
+    _dataset(g, "actions", np.asarray(ep.actions, np.float32))
     if ep.executed_actions is not None:
-        g.create_dataset("executed_actions", data=np.asarray(ep.executed_actions, np.float32))
-    g.create_dataset("rewards", data=np.asarray(ep.rewards, np.float32))
-    g.create_dataset("dones", data=np.asarray(ep.dones, np.uint8))
-    g.create_dataset("states", data=np.asarray(ep.sim_states, np.float64))
+        _dataset(g, "executed_actions", np.asarray(ep.executed_actions, np.float32))
+    _dataset(g, "rewards", np.asarray(ep.rewards, np.float32))
+    _dataset(g, "dones", np.asarray(ep.dones, np.uint8))
+    _dataset(g, "states", np.asarray(ep.sim_states, np.float64))
+
+
+# An episode's groups, attributes and small datasets through h5py's low-level API, with the
+# property lists h5py's high-level calls use (no timestamps, intermediate groups, ASCII names): the
+# file is byte-for-byte what `create_group`/`attrs[...]`/`create_dataset` write (tests/test_dataset.py
+# checks), at a third of the cost, which the driver pays for every episode of a fast env.
+def _property_lists():
+    lcpl = h5py.h5p.create(h5py.h5p.LINK_CREATE)
+    lcpl.set_create_intermediate_group(True)
+    lcpl.set_char_encoding(h5py.h5t.CSET_ASCII)
+    gcpl = h5py.h5p.create(h5py.h5p.GROUP_CREATE)
+    gcpl.set_obj_track_times(False)
+    dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+    dcpl.set_obj_track_times(False)
+    return lcpl, gcpl, dcpl
+
+
+_LCPL, _GCPL, _DCPL = _property_lists()
+_STR = h5py.string_dtype("utf-8")
+_TYPES: dict[np.dtype, tuple[Any, Any]] = {}
+
+
+def _types(dtype: np.dtype) -> tuple[Any, Any]:
+    """(file type, memory type) of `dtype`, as h5py makes them."""
+    pair = _TYPES.get(dtype)
+    if pair is None:
+        pair = _TYPES[dtype] = (h5py.h5t.py_create(dtype, logical=True), h5py.h5t.py_create(dtype))
+    return pair
+
+
+def _group(parent, name: str):
+    return h5py.h5g.create(parent, name.encode("ascii"), lcpl=_LCPL, gcpl=_GCPL)
+
+
+def _dataset(parent, name: str, array: np.ndarray) -> None:
+    array = np.ascontiguousarray(array)
+    space = h5py.h5s.create_simple(array.shape)
+    dset = h5py.h5d.create(parent, name.encode("ascii"), _types(array.dtype)[0], space, dcpl=_DCPL)
+    dset.write(h5py.h5s.ALL, h5py.h5s.ALL, array)
+
+
+def _attr(obj, name: str, value: Any) -> None:
+    """A scalar attribute (a str becomes a variable-length UTF-8 string, as h5py stores it)."""
+    data = np.array(value, dtype=_STR) if isinstance(value, str) else np.asarray(value)
+    file_type, memory_type = _types(data.dtype)
+    attr = h5py.h5a.create(obj, name.encode("ascii"), file_type, h5py.h5s.create_simple(()))
+    try:
+        attr.write(data, mtype=memory_type)
+    finally:
+        attr.close()
+
+
+def _read(group: h5py.Group, name: str) -> np.ndarray:
+    """A whole dataset, through the low-level API (a fifth of `group[name][()]`'s cost)."""
+    dset = h5py.h5d.open(group.id, name.encode("ascii"))
+    out = np.empty(dset.shape, dset.dtype)
+    dset.read(h5py.h5s.ALL, h5py.h5s.ALL, out)
+    return out
 
 
 def read_episode(group: h5py.Group, images: bool = True) -> Episode:
@@ -249,9 +308,9 @@ class FarmDataset:
         """(obs/state, actions) of every episode in order, reading nothing else (cheap statistics)."""
         for file in dict.fromkeys(f for f, _ in self._index):
             with h5py.File(self.directory / file, "r") as f:
-                for key in demo_keys(f["data"]):
-                    group = f["data"][key]
-                    yield group["obs"]["state"][()], group["actions"][()]
+                data = f["data"]
+                for key in demo_keys(data):
+                    yield _read(data, f"{key}/obs/state"), _read(data, f"{key}/actions")
 
     def episodes(self, images: bool = True) -> Iterator[Episode]:
         current, handle = None, None

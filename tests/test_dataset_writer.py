@@ -83,3 +83,42 @@ def test_changed_settings_refuse_to_mix(tmp_path):
 def test_max_attempts_marks_incomplete(tmp_path):
     m = _run(_writer(tmp_path / "f", max_attempts=4), fail=lambda i: i != 0)
     assert m["status"] == "incomplete" and "max-attempts" in m["status_reason"]
+
+
+def _write_demo_high_level(data, k, ep):
+    """The shard layout written with h5py's high-level calls only: the reference for the fast writer."""
+    g = data.create_group(f"demo_{k}")
+    g.attrs["num_samples"] = ep.num_samples
+    g.attrs["seed"] = int(ep.seed)
+    g.attrs["success"] = bool(ep.success)
+    g.attrs["info"] = json.dumps(ep.info)
+    obs = g.create_group("obs")
+    obs.create_dataset("state", data=ep.states)
+    for cam, frames in ep.images.items():
+        obs.create_dataset(cam + "_image", data=frames, chunks=(1,) + frames.shape[1:], compression="lzf")
+    g.create_dataset("actions", data=ep.actions)
+    if ep.executed_actions is not None:
+        g.create_dataset("executed_actions", data=ep.executed_actions)
+    g.create_dataset("rewards", data=ep.rewards)
+    g.create_dataset("dones", data=ep.dones)
+    g.create_dataset("states", data=ep.sim_states)
+
+
+def test_shard_bytes_equal_h5py_high_level_writes(tmp_path):
+    from generators.dataset import _write_demo
+
+    episodes = [_episode(s, success=s % 2 == 0, steps=3 + s) for s in range(4)]
+    episodes[1].info = {"note": "caf\u00e9", "n": 3}
+    episodes[2].executed_actions = episodes[2].actions + 0.5
+    episodes[3].images = {}
+    for name, write in (("fast", _write_demo), ("reference", _write_demo_high_level)):
+        with h5py.File(tmp_path / f"{name}.hdf5", "w") as f:
+            data = f.create_group("data")
+            for k, ep in enumerate(episodes):
+                write(data, k, ep)
+    assert (tmp_path / "fast.hdf5").read_bytes() == (tmp_path / "reference.hdf5").read_bytes()
+    with h5py.File(tmp_path / "fast.hdf5", "r") as f:
+        g = f["data/demo_1"]
+        assert json.loads(g.attrs["info"]) == {"note": "caf\u00e9", "n": 3} and g.attrs["seed"] == 1
+        assert g.attrs["success"] == False and g["obs/state"].dtype == np.float32  # noqa: E712
+        np.testing.assert_array_equal(g["states"][()], episodes[1].sim_states)
