@@ -1,6 +1,7 @@
 """Episodes/s of `farm eval` against the usual ways to evaluate, same policy, envs, seeds and episodes.
 
     .venv/bin/python benchmarks/evaluation.py [--env ID] [--episodes N] [--workers W] [--image-size S]
+        [--repeats R] [--modes images state]
 
 (a) sequential: the official HPT style, one env, one episode after another;
 (b) vector: a Gymnasium AsyncVectorEnv of W envs with the policy batched in the main process, each
@@ -12,7 +13,9 @@ time per episode (driver + simulator worker processes, over the scheduling loop)
 on a shared machine that ratio, unlike episodes/s, does not depend on what else runs.
 Each runs with one camera rendered every step ("images") and without ("state"). The policy is the
 env's scripted expert, computed beside the env (it reads privileged state) and, for (b), handed to
-the main process in `info`, which batches the actions. Prints one JSON document.
+the main process in `info`, which batches the actions. Each side runs `--repeats` interleaved rounds and
+the best is reported. Prints one JSON document, with the issue's goals met or missed under `goals`
+(also on stderr).
 """
 from __future__ import annotations
 
@@ -129,28 +132,40 @@ def farm(env_id: str, config: dict, seeds: list[int], workers: int, render_threa
 
 
 def measure(env_id: str, images: bool, args) -> dict:
+    """(a), (b) and the farm, `args.repeats` interleaved rounds of each; the best round of each side is
+    reported (this machine's speed drifts by tens of percent within minutes: interleaved rounds give
+    every side the same chances), the bound from the least CPU time per episode (a) took."""
     config = env_config(env_id, images, args.image_size)
     seeds = list(range(args.seed, args.seed + args.episodes))
-    a = sequential(env_id, config, seeds)
-    b = vector(env_id, config, seeds, args.workers)
-    # render_threads None: the farm's default (cluster.render_threads_per_worker); 1: one llvmpipe
-    # thread per worker beside the worker's own.
-    farms = [farm(env_id, config, seeds, args.workers, t) for t in ([None, 1] if images else [None])]
-    best = max(farms, key=lambda f: f["episodes_per_s"])
+    rounds: dict[str, list[dict]] = {"sequential": [], "vector": [], "farm": []}
+    for _ in range(args.repeats):
+        rounds["sequential"].append(sequential(env_id, config, seeds))
+        rounds["vector"].append(vector(env_id, config, seeds, args.workers))
+        # render_threads None: the farm's default (cluster.render_threads_per_worker); 1: one llvmpipe
+        # thread per worker beside the worker's own.
+        rounds["farm"] += [farm(env_id, config, seeds, args.workers, t) for t in ([None, 1] if images else [None])]
+    a, b, best = (max(rounds[k], key=lambda r: r["episodes_per_s"]) for k in ("sequential", "vector", "farm"))
     cores = len(os.sched_getaffinity(0))
-    bound = cores / a["cpu_s_per_episode"]
+    episode_cpu_s = min(r["cpu_s_per_episode"] for r in rounds["sequential"])
+    bound = cores / episode_cpu_s
     farm_cpu_ms = best["cpu_ms_per_episode"]["total"]
     return {
-        "sequential": a, "vector": b, "farm": farms,
+        "sequential": a, "vector": b, "farm": best, "rounds": rounds,
         "bound_episodes_per_s": bound,
         "vector_vs_sequential": b["episodes_per_s"] / a["episodes_per_s"],
         "farm_vs_vector": best["episodes_per_s"] / b["episodes_per_s"],
         "farm_vs_bound": best["episodes_per_s"] / bound,
         "vector_vs_bound": b["episodes_per_s"] / bound,
         # CPU the farm spends per episode beyond the episode itself (scheduling, Ray calls, records)
-        "farm_cpu_overhead_ms_per_episode": farm_cpu_ms - 1000 * a["cpu_s_per_episode"],
-        "sequential_cpu_vs_farm_cpu": 1000 * a["cpu_s_per_episode"] / farm_cpu_ms,
+        "farm_cpu_overhead_ms_per_episode": farm_cpu_ms - 1000 * episode_cpu_s,
+        "sequential_cpu_vs_farm_cpu": 1000 * episode_cpu_s / farm_cpu_ms,
     }
+
+
+# The issue's goals: (mode, what, key in the mode's report, at least).
+GOALS = [(mode, what, key, at_least) for mode in ("images", "state")
+         for what, key, at_least in (("farm >= 1.15x the vector env (b)", "farm_vs_vector", 1.15),
+                                     ("farm >= 90% of the bound (c)", "farm_vs_bound", 0.9))]
 
 
 def main() -> None:
@@ -161,6 +176,7 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--modes", nargs="+", default=["images", "state"], choices=["images", "state"])
+    parser.add_argument("--repeats", type=int, default=2, help="interleaved rounds of each side; the best is reported")
     args = parser.parse_args()
     import cluster
 
@@ -174,7 +190,13 @@ def main() -> None:
     result["load_avg_after"] = os.getloadavg()
     result["wall_s"] = time.time() - started
     cluster.shutdown()
+    result["goals"] = {f"{mode}: {what}": {"value": round(result[mode][key], 3), "met": result[mode][key] >= at_least}
+                       for mode, what, key, at_least in GOALS if mode in result}
     print(json.dumps(result, indent=1))
+    print(f"load average before {result['load_avg_before'][0]:.2f}, after {result['load_avg_after'][0]:.2f} "
+          f"({result['cores']} cores)", file=sys.stderr)
+    for name, goal in result["goals"].items():
+        print(f"{'met    ' if goal['met'] else 'MISSED '} {name}: {goal['value']}", file=sys.stderr)
 
 
 if __name__ == "__main__":
