@@ -121,6 +121,18 @@ def test_nut_assembly_expert_fits_the_nut_on_the_peg():
     assert np.abs(nut[:2] - peg[:2]).max() < 0.01 and nut[2] < peg[2], f"nut at {nut}, peg at {peg}"
 
 
+def test_nut_assembly_expert_reaches_the_peg_at_the_edge_of_kinova3s_reach():
+    # Seed 0 held the nut 6 cm beyond the peg, tilted 24 degrees, and jammed it on the peg's edge;
+    # the nut turned to put its handle nearer the base and lowered only while centred fits.
+    env = envs.make("robosuite/kinova3/NutAssemblySquare", render_images=False)
+    rs = env.unwrapped.rs
+    _, result = rollout(env, expert_for("robosuite/kinova3/NutAssemblySquare"), 0, record=False)
+    nut, peg = (rs.sim.data.body_xpos[i] for i in (rs.obj_body_id["SquareNut"], rs.peg1_body_id))
+    env.close()
+    assert result.success, f"seed 0: {result.reason} after {result.steps} steps"
+    assert np.abs(nut[:2] - peg[:2]).max() < 0.01 and nut[2] < peg[2], f"nut at {nut}, peg at {peg}"
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "env_id", [f"robosuite/{arm}/{task}" for task in TARGET_TASKS for arm in ARMS]

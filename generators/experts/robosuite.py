@@ -59,6 +59,8 @@ class ArmGeometry:
         axis = rot.T @ (left - right)
         axis[2] = 0.0  # the closing axis lies in the eef's x-y plane (Jaco's is ~1 degree off)
         self.closing_axis = axis / np.linalg.norm(axis)
+        self._fingers = [self.sim.model.geom_name2id(n) for side in ("left_finger", "right_finger")
+                         for n in geoms[side]]
 
     def pos(self) -> np.ndarray:
         return self.sim.data.site_xpos[self.site].copy()
@@ -68,6 +70,21 @@ class ArmGeometry:
 
     def pad_positions(self) -> tuple[np.ndarray, np.ndarray]:
         return tuple(np.mean([self.sim.data.geom_xpos[g] for g in ids], axis=0) for ids in self._pads)
+
+    def finger_depth_below_pads(self) -> float:
+        """How far (m) the fingers' lowest collision point hangs below the pad centre, now.
+
+        From each finger geom's bounding box: IIWA's Robotiq 140 fingertips reach 4 cm below the pad
+        centre, Jaco's curled fingers 3 cm, the parallel grippers about 2 cm.
+        """
+        model, data = self.sim.model._model, self.sim.data._data
+        lowest = np.inf
+        for g in self._fingers:
+            rot = data.geom_xmat[g].reshape(3, 3)
+            centre = data.geom_xpos[g] + rot @ model.geom_aabb[g, :3]
+            lowest = min(lowest, centre[2] - np.abs(rot[2]) @ model.geom_aabb[g, 3:])
+        left, right = self.pad_positions()
+        return float((left[2] + right[2]) / 2 - lowest)
 
     def closing_direction(self) -> np.ndarray:
         """The world direction the fingers close along, now."""
@@ -189,14 +206,14 @@ class RobosuiteWaypointExpert(ExpertPolicy):
         distance = float(np.linalg.norm(target - self.arm.pos()))
         return distance < phase.tol or self._stalled(distance)
 
-    def _stalled(self, distance: float) -> bool:
+    def _stalled(self, distance: float, steps: int | None = None) -> bool:
         # Some arms hold a steady offset near the edge of their reach, or rest on what they carry;
         # no progress for a while means this is as close as this phase gets.
         if distance < self._best - 1e-3:
             self._best, self._since_best = distance, 0
         else:
             self._since_best += 1
-        return self._since_best >= self.stall_steps
+        return self._since_best >= (self.stall_steps if steps is None else steps)
 
     def _fingers_settled(self) -> bool:
         # The pad gap, not the joints: Robotiq's six-joint linkage keeps jiggling once closed.
@@ -326,12 +343,22 @@ class PickPlaceCanExpert(StackExpert):
 class NutAssemblySquareExpert(StackExpert):
     """Pinch the square nut's handle, lift it above the peg, square it up, lower it over, let go."""
 
+    # 2: grasp height clears the table for long fingertips, Jaco holds still while closing, the nut
+    # is levelled and turned to the quarter turn nearest the base, and lowered only while centred.
+    version = "2"
+
     clearance = 0.03  # m between the nut's underside and the peg's top while carrying
     slide_depth = 0.04  # m of peg inside the nut when it is let go; it slides the rest itself
     # Where the pads close on the 5 cm x 3.2 cm x 2 cm handle: 1.2 cm out from its centre (nearer the
     # nut the fingers touch the nut's frame) and 8 mm above it (lower, the fingertips drag on the table).
     grip_outward = 0.012
     grip_above = 0.008
+    # Fingers whose tips hang further below the pads than the grip height allows are raised until
+    # their lowest point is this far above the table: IIWA's and Jaco's would otherwise stub on it,
+    # stop closing short of the handle and catch it by its edge.
+    tip_clearance = 0.001
+    # The nut goes down only while its centre is this close over the peg's (the hole leaves ~4 mm).
+    lower_align_tol = 0.003
 
     def build_phases(self) -> list[Phase]:
         rs = self.env.rs
@@ -341,15 +368,18 @@ class NutAssemblySquareExpert(StackExpert):
         peg_geom = rs.sim.model.body_geomadr[peg]
         peg_top = self.body_pos(peg)[2] + rs.sim.model.geom_size[peg_geom][2]
         nut_half_height = 0.01  # the nut's boxes are 2 cm thick (robosuite's square-nut.xml)
+        table_z = float(rs.table_offset[2])
         # Close across the handle's width (the nut's y axis), from whichever side is nearer.
         self.grasp_rot = self.grasp_rotation_for_handle(nut)
-        self._squared_rot = None
+        self._nut_goal_rot = None
 
         def handle_target(dz):
             def target():
                 # Toward the handle's free end: near the nut the fingers touch its frame's corners.
                 out = self.body_rot(nut)[:, 0] * self.grip_outward
-                pads = self.env.rs.sim.data.site_xpos[handle] + out + [0, 0, dz + self.grip_above]
+                pads = self.env.rs.sim.data.site_xpos[handle] + out + [0, 0, self.grip_above]
+                clear = table_z + self.arm.finger_depth_below_pads() + self.tip_clearance
+                pads[2] = max(pads[2], clear) + dz
                 return self.arm.site_target_for_pads(pads, self.grasp_rot)
 
             return target
@@ -362,25 +392,49 @@ class NutAssemblySquareExpert(StackExpert):
 
             return target
 
+        def nut_down_peg(nut_z):
+            def target():
+                # Down only while the nut is over the peg: at the lowering speed cap the descent
+                # would take the whole action and leave a stretched arm's sideways lag uncorrected.
+                off = self.body_pos(peg)[:2] - self.body_pos(nut)[:2]
+                aligned = np.abs(off).max() < self.lower_align_tol
+                return nut_over_peg(nut_z if aligned else self.body_pos(nut)[2])()
+
+            return target
+
         carry_z = peg_top + self.clearance + nut_half_height
         return [
             Phase("approach", handle_target(0.08), OPEN, tol=0.015),
             Phase("align", handle_target(0.04), OPEN, tol=0.005, max_steps=30),
             Phase("descend", handle_target(0.0), OPEN, tol=0.006, max_steps=50),
-            Phase("grasp", handle_target(0.0), CLOSE, settle_gripper=True, min_steps=self.close_min_steps,
-                  max_steps=90),
+            Phase("grasp", self.hold() if self.slow_gripper() else handle_target(0.0), CLOSE,
+                  settle_gripper=True, min_steps=self.close_min_steps, max_steps=90),
             Phase("lift", self.hold(dz=carry_z - self.body_pos(nut)[2] + 0.02), CLOSE, tol=0.02,
                   max_steps=40),
             Phase("carry", nut_over_peg(carry_z), CLOSE, tol=0.01, max_steps=100, speed=0.6,
                   rotation=lambda: self.squared_rotation(nut)),
             Phase("settle", nut_over_peg(carry_z), CLOSE, tol=0.003, max_steps=30,
                   rotation=lambda: self.squared_rotation(nut)),
-            Phase("lower", nut_over_peg(peg_top - self.slide_depth), CLOSE, tol=0.005, max_steps=60,
-                  speed=0.3, rotation=lambda: self.squared_rotation(nut)),
+            Phase("lower", nut_down_peg(peg_top - self.slide_depth), CLOSE, max_steps=60, speed=0.3,
+                  done=lambda: self.nut_down(nut, peg_top - self.slide_depth),
+                  rotation=lambda: self.squared_rotation(nut)),
             Phase("release", self.hold(), OPEN, settle_gripper=True, min_steps=4, max_steps=60,
                   rotation=lambda: self.squared_rotation(nut)),
             self.retreat_phase(),
         ]
+
+    def nut_down(self, nut: int, nut_z: float) -> bool:
+        """The nut is at `nut_z`, or has stopped going down (it rests on the peg or slides no further)."""
+        z = float(self.body_pos(nut)[2])
+        return z < nut_z + 0.005 or self._stalled(z - nut_z, steps=20)
+
+    def slow_gripper(self) -> bool:
+        """Jaco's fingers (robosuite speed 0.01, the others 0.2) close over ~90 steps.
+
+        Following the light nut that long, its fingers push it ahead and the hand chases it across
+        the table; a hand held still lets the fingers centre the handle between them.
+        """
+        return self.env.gripper.speed < 0.05
 
     def grasp_rotation_for_handle(self, nut: int) -> np.ndarray:
         across = self.body_rot(nut)[:, 1]
@@ -388,16 +442,41 @@ class NutAssemblySquareExpert(StackExpert):
         axis = max((flat, -flat), key=lambda c: float(np.dot(c, self.arm.closing_direction())))
         return self.arm.top_down_rotation(axis)
 
+    def goal_yaw(self, nut: int, yaw: float) -> float:
+        """The nut's yaw on the peg: of the quarter turns within 90 degrees of `yaw`, the one that
+        puts the handle, and so the hand, nearest the robot's base."""
+        nearest = np.round(yaw / (np.pi / 2)) * (np.pi / 2)
+        rs = self.env.rs
+        handle = rs.sim.data.site_xpos[rs.object_site_ids[0]] - self.body_pos(nut)
+        handle_local = self.body_rot(nut).T @ handle
+        peg = self.body_pos(rs.peg1_body_id)
+        base = np.asarray(self.env.robot.base_pos, dtype=float)
+
+        def reach(goal):
+            c, s_ = np.cos(goal), np.sin(goal)
+            hand = peg[:2] + np.array([[c, -s_], [s_, c]]) @ handle_local[:2]
+            return float(np.linalg.norm(hand - base[:2]))
+
+        turns = [nearest + k * np.pi / 2 for k in (-2, -1, 0, 1, 2)]
+        return min((g for g in turns if abs(g - yaw) <= np.pi / 2 + 1e-9), key=reach)
+
     def squared_rotation(self, nut: int) -> np.ndarray:
-        """The hand turned about the vertical so the nut's sides line up with the peg's (world axes)."""
+        """The hand orientation that holds the nut level with its sides along the peg's (world axes).
+
+        The nut's goal yaw (`goal_yaw`) is fixed at the first call; the hand goal is
+        recomputed from where the nut now sits in the hand, so a nut that has pivoted about the
+        handle (it hangs 5 cm out from the fingers) is levelled by tilting the hand, not left to
+        land on the peg's edge.
+        """
         from scipy.spatial.transform import Rotation
 
-        if self._squared_rot is None:
-            x = self.body_rot(nut)[:, 0]
+        nut_rot = self.body_rot(nut)
+        if self._nut_goal_rot is None:
+            x = nut_rot[:, 0]
             yaw = np.arctan2(x[1], x[0])
-            turn = (np.round(yaw / (np.pi / 2)) * (np.pi / 2)) - yaw  # the nearest quarter turn
-            self._squared_rot = Rotation.from_rotvec([0.0, 0.0, turn]).as_matrix() @ self.arm.rot()
-        return self._squared_rot
+            goal_yaw = self.goal_yaw(nut, yaw)
+            self._nut_goal_rot = Rotation.from_rotvec([0.0, 0.0, goal_yaw]).as_matrix()
+        return self._nut_goal_rot @ nut_rot.T @ self.arm.rot()
 
 
 def rotate_about(point: np.ndarray, anchor: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
