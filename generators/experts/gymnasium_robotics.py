@@ -132,52 +132,152 @@ class FetchPickAndPlaceExpert(FetchExpert):
         return move_toward(gripper, block, OPEN)
 
 
+# The corner shift (metres, left of the push line) that sends a puck at rest along the push line,
+# by the line's angle to x (degrees; mirrored for negative angles). Measured on this table by
+# striking at full speed with shifts 2.5 mm apart and reading off where the launch angle equals the
+# line's: between 5 and 40 degrees the fingers' corner leads, near 45 their front corner meets the
+# puck square on, beyond 50 their side face pushes.
+CORNER_SHIFTS = (
+    (0, 0.0), (5, -0.0136), (10, -0.0122), (15, -0.0109), (20, -0.0091), (25, -0.0074),
+    (30, -0.0060), (35, -0.0041), (40, -0.0021), (45, -0.0004), (50, 0.0055), (55, 0.0045),
+    (60, 0.0044), (65, 0.0050), (70, 0.0052), (90, 0.0),
+)
+_DIAGONALS = np.array([[1.0, 1.0], [1.0, -1.0]]) / np.sqrt(2.0)  # xy <-> diagonal axes (its own inverse)
+
+
+def slide_launch_velocity(displacement: np.ndarray, axis_deceleration: float) -> np.ndarray:
+    """The puck velocity whose free slide on the Fetch table stops `displacement` (xy) away.
+
+    MuJoCo's default pyramidal friction cone gives the table-puck contact a diamond of friction
+    forces (|fx| + |fy| <= mu N): a puck sliding along x or y decelerates at mu g, one sliding along
+    a diagonal at mu g / sqrt(2), and each diagonal component of the velocity decays on its own at
+    that rate. So a puck struck toward the goal curves toward the nearer diagonal; launched with
+    this velocity it ends where it should.
+    """
+    rate = axis_deceleration / np.sqrt(2.0)
+    along = _DIAGONALS @ np.asarray(displacement, float)[:2]
+    speed = np.sign(along) * np.sqrt(2.0 * rate * np.abs(along))
+    return _DIAGONALS @ speed
+
+
+def slide_path(velocity: np.ndarray, axis_deceleration: float, points: int = 60) -> np.ndarray:
+    """Positions (relative to the start) of a puck sliding freely from `velocity` until it stops."""
+    rate = axis_deceleration / np.sqrt(2.0)
+    speed = _DIAGONALS @ np.asarray(velocity, float)
+    stop = np.abs(speed) / rate  # each diagonal component stops on its own
+    t = np.minimum(np.linspace(0.0, float(stop.max()), points)[:, None], stop[None, :])
+    return (speed * t - np.sign(speed) * 0.5 * rate * t**2) @ _DIAGONALS
+
+
 @register_expert("gymnasium/fetch/slide")
 class FetchSlideExpert(FetchPushExpert):
-    """Push the puck like push, but no faster than friction can stop it at the goal, and with a
-    corner of the fingers, not their flat front, on the puck.
+    """Strike the puck so that its curved free slide passes over the goal; shove it closer first
+    when the goal lies beyond one strike's reach.
 
-    On this low-friction table a pushed puck runs ahead of the gripper; the push speed is capped at
-    v = sqrt(2 a d) for the remaining distance d, with the deceleration `a` measured on this table,
-    so the puck's own slide ends near the goal; a puck that stopped short is pushed again.
-
-    A flat face pushes the puck along the face's normal: a gripper centred on the push line sends
-    the puck at about half the line's angle to x for lines within ~25 degrees of x (the fingers'
-    front faces x). Shifting the gripper sideways puts the fingers' corner on the puck's contact
-    point, where the contact normal is the push direction (`corner_shift`): 67/100 seeds before,
-    75/100 after.
+    The table's friction is a diamond (see `slide_launch_velocity`): a struck puck curves toward the
+    nearer diagonal, which made strikes aimed at the goal pass 5-8 cm beside the far ones. The
+    expert strikes along the direction whose modelled path (`slide_path`) passes closest to the
+    goal at the speed a full strike gives (goals past the strike's stop are met on the way, as
+    success is checked every step). A flat face pushes the puck along the face's normal, so the
+    gripper is shifted sideways by a measured amount (`CORNER_SHIFTS`) that makes the launch angle
+    equal the strike's. The arm cannot move the gripper faster than ~0.75 m/s, and slows as it
+    stretches, so a strike launches the puck at ~1 m/s at most, which slides ~0.55 m along x: a
+    goal needing more is reached by a gentle first strike that parks the puck nearer (x ~1.12 m,
+    where the arm still strikes at full speed) and a full strike from there. A puck that stopped
+    short is struck again. 38/50 seeds before, 45/50 after (117/150 and 132/150 on seeds 150-299).
     """
 
     name = "fetch-slide-scripted"
-    version = "2"
-    finger_half_depth = 0.0135  # the closed fingers' tips: a block 2.7 cm deep (x)...
-    finger_half_width = 0.0128  # ...and, as the puck feels it, 2.6 cm wide (y; fitted to pushes at +-45 deg)
+    version = "3"
     behind = 0.025 + 0.03  # puck radius + clearance
-    deceleration = 0.7  # m/s^2
-    lag_gain = 1.6  # the gripper reaches about 1/1.6 of the commanded speed when it meets the puck
     run_ahead = 0.4  # metres the puck may slide ahead of the gripper and still count as pushed
+    axis_deceleration = 0.85  # m/s^2 of a puck sliding along x (the measured 0.94, less the slow creep at the end)
+    strike_speed = 1.15  # m/s the aim assumes a full strike launches the puck at
+    strike_excess = 2.5  # near goals are struck this much harder than needed, so they are met on the way
+    speed_gain, speed_offset = 1.13, 0.1  # launch speed (m/s) ~ 1.13 x command - 0.1, measured
+    one_strike_speed = 1.05  # m/s: a goal needing a faster launch gets a shove first
+    launch_x = 1.12  # where a shove parks the puck (m): beyond it the arm's strikes get slower
+    rest = 0.004  # metres per step under which the puck counts as stopped
+
+    def __init__(self, env_id: str) -> None:
+        super().__init__(env_id)
+        self.reset(None, 0)
+
+    def reset(self, env, seed: int) -> None:
+        self._last_puck: np.ndarray | None = None
+        self._stage = "plan"  # plan -> (shove -> settle ->) strike
+        self._waypoint: np.ndarray | None = None
+        self._speed = 0.0
+
+    def plan(self, gripper, goal, scene):
+        puck = scene.object_position()
+        moved = 0.0 if self._last_puck is None else float(np.linalg.norm(puck[:2] - self._last_puck[:2]))
+        self._last_puck = puck
+        if self._stage == "plan":
+            self._stage = self._first_stage(puck, goal)
+        if self._stage == "shove":
+            if moved <= self.rest:
+                velocity = slide_launch_velocity(self._waypoint - puck[:2], self.axis_deceleration)
+                return self._strike(gripper, puck, velocity)
+            self._stage = "settle"
+        if self._stage == "settle":
+            if moved > self.rest:  # wait behind the sliding puck for the strike at the goal
+                direction = _unit(slide_launch_velocity(goal[:2] - puck[:2], self.axis_deceleration))
+                return self.approach(gripper, self.aim(puck, direction), direction)
+            self._stage = "strike"
+        return self._strike(gripper, puck, self._strike_velocity(puck, goal))
+
+    def _first_stage(self, puck, goal) -> str:
+        """'shove' (and where to) when one strike cannot reach the goal, else 'strike'."""
+        displacement = goal[:2] - puck[:2]
+        if np.linalg.norm(slide_launch_velocity(displacement, self.axis_deceleration)) <= self.one_strike_speed:
+            return "strike"
+        toward = _unit(displacement)
+        self._waypoint = puck[:2] + toward * max(0.03, (self.launch_x - puck[0]) / max(toward[0], 0.3))
+        return "shove"
+
+    def _strike_velocity(self, puck, goal) -> np.ndarray:
+        """The launch velocity, at the speed a strike gives, whose modelled path passes closest to the goal."""
+        displacement = goal[:2] - puck[:2]
+        needed = slide_launch_velocity(displacement, self.axis_deceleration)
+        speed = min(self.strike_speed, float(np.linalg.norm(needed)) * self.strike_excess)
+        heading = float(np.arctan2(needed[1], needed[0]))
+        best, best_miss = needed, np.inf
+        for angle in heading + np.radians(np.arange(-30.0, 30.1, 1.0)):
+            velocity = speed * np.array([np.cos(angle), np.sin(angle)])
+            miss = float(np.min(np.linalg.norm(slide_path(velocity, self.axis_deceleration) - displacement, axis=1)))
+            if miss < best_miss:
+                best, best_miss = velocity, miss
+        return best
+
+    def _strike(self, gripper, puck, velocity) -> np.ndarray:
+        """Line up behind the puck for `velocity` and strike, or keep pushing if already striking."""
+        direction = _unit(velocity)
+        self._speed = float(np.linalg.norm(velocity))
+        aim = self.aim(puck, direction)
+        if self._pushing(gripper, aim, direction):
+            return self.push(gripper, aim, None, direction)
+        return self.approach(gripper, aim, direction)
 
     def aim(self, puck, direction) -> np.ndarray:
-        """The puck's centre shifted sideways, so the fingers' corner meets it."""
+        """The puck's centre shifted sideways, so the puck leaves along the push line."""
         aim = puck.copy()
         aim[:2] += np.array([-direction[1], direction[0]]) * self.corner_shift(direction)
         return aim
 
     def corner_shift(self, direction: np.ndarray) -> float:
-        """Sideways offset (metres, left of the push line) of the gripper that puts the fingers'
-        leading corner where the puck's surface normal is the push direction."""
-        angle = float(np.arctan2(direction[1], direction[0]))
-        if abs(angle) < np.radians(3.0) or abs(angle) > np.radians(87.0):
-            return 0.0  # square on a face: the face pushes straight
-        inset = abs(np.cos(angle)) * self.finger_half_width - abs(np.sin(angle)) * self.finger_half_depth
-        return -float(np.sign(angle)) * inset
+        """Sideways offset (metres, left of the push line) of the gripper that makes a puck at rest
+        leave along the push line (`CORNER_SHIFTS`)."""
+        angle = float(np.degrees(np.arctan2(direction[1], direction[0])))
+        angles, shifts = zip(*CORNER_SHIFTS)
+        return float(np.sign(angle)) * float(np.interp(abs(angle), angles, shifts))
 
     def push(self, gripper, block, goal, direction) -> np.ndarray:
-        remaining = float(np.linalg.norm(goal[:2] - block[:2]))
-        speed = self.lag_gain * np.sqrt(2.0 * self.deceleration * remaining) * CONTROL_DT / STEP
+        """Move along the push line at the command that launches the puck at the planned speed."""
+        command = min((self._speed + self.speed_offset) / self.speed_gain, 1.0)
         rel = block[:2] - gripper[:2]
         across = rel - direction * float(rel @ direction)  # steer back onto the push line
-        xy = direction * min(speed, 1.0) + across / STEP
+        xy = direction * command + across / STEP
         z = (block[2] - gripper[2]) / STEP
         return np.append(np.clip([*xy, z], -1.0, 1.0), 0.0).astype(np.float32)
 
