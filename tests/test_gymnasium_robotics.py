@@ -141,27 +141,60 @@ def test_fetch_expert_succeeds(task):
 
 
 def test_fetch_slide_expert_succeeds_on_most_seeds():
-    # About three strikes in four land (docs/expert-success/gymnasium.json).
+    # Nine strikes in ten land (docs/expert-success/gymnasium.json); seeds 0-7 all did when measured.
     env = envs.make("gymnasium/fetch/slide", render_images=False)
     expert = expert_for("gymnasium/fetch/slide")
     wins = sum(rollout(env, expert, seed, record=False)[1].success for seed in range(8))
-    assert wins >= 5, f"slide expert succeeded on {wins}/8 seeds"
+    assert wins >= 7, f"slide expert succeeded on {wins}/8 seeds"
     env.close()
 
 
-def test_fetch_slide_corner_push_aims_where_a_centred_push_misses():
-    # Seeds whose push line lies 20-30 degrees off x: the fingers' flat front bends the puck's path.
+def test_fetch_slide_far_goal_is_reached_by_a_shove_then_a_curved_strike():
+    # Seed 0: the goal lies 0.76 m away at 27 degrees, beyond one strike; a strike aimed at it
+    # curved 5 cm wide and stopped 10 cm short (expert version 2).
     env = envs.make("gymnasium/fetch/slide", render_images=False)
-    aimed = expert_for("gymnasium/fetch/slide")
-    centred = expert_for("gymnasium/fetch/slide")
-    centred.corner_shift = lambda direction: 0.0
-    for seed in (1, 2, 6):
-        assert not rollout(env, centred, seed, record=False)[1].success
-        assert rollout(env, aimed, seed, record=False)[1].success
-    assert aimed.corner_shift(np.array([1.0, 0.0])) == 0.0
-    up, down = np.array([np.cos(0.4), np.sin(0.4)]), np.array([np.cos(-0.4), np.sin(-0.4)])
-    assert aimed.corner_shift(up) < 0.0 < aimed.corner_shift(down)  # the leading corner faces the turn
+    expert = expert_for("gymnasium/fetch/slide")
+    _, result = rollout(env, expert, 0, record=False)
+    assert result.success, f"slide expert: {result.reason} after {result.steps} steps"
+    assert expert._waypoint is not None  # it parked the puck nearer before the strike
     env.close()
+
+
+def test_slide_model_predicts_the_curve_of_a_launched_puck():
+    # The diamond friction model against the simulator: a puck launched with the velocity the model
+    # gives for a target 0.4 m away, 25 degrees off x, passes over it; one launched straight at the
+    # target at the same speed curves away toward the diagonal.
+    from generators.experts.gymnasium_robotics import slide_launch_velocity
+
+    env = envs.make("gymnasium/fetch/slide", render_images=False)
+    target = 0.4 * np.array([np.cos(np.radians(25.0)), np.sin(np.radians(25.0))])
+    modelled = slide_launch_velocity(target, 0.94)
+    straight = float(np.linalg.norm(modelled)) * target / 0.4
+    misses = [_closest_approach(env, velocity, target) for velocity in (modelled, straight)]
+    assert misses[0] < 0.03 and misses[1] > 0.05, misses  # 0.05: the success radius
+    env.close()
+
+
+def _closest_approach(env, velocity, target) -> float:
+    """Launch the puck (gripper lifted away) with `velocity` and return how close it passes to `target`."""
+    import mujoco
+
+    env.reset(seed=0)
+    for _ in range(4):  # lift the gripper out of the puck's way
+        env.step(np.array([-1.0, 0.0, 1.0, 0.0], np.float32))
+    model, data = env.unwrapped.sim_env.model, env.unwrapped.sim_env.data
+    joint = model.joint("object0:joint").id
+    qpos, qvel = model.jnt_qposadr[joint], model.jnt_dofadr[joint]
+    data.qpos[qpos:qpos + 7] = [1.0, 0.75, 0.42, 1.0, 0.0, 0.0, 0.0]
+    data.qvel[qvel:qvel + 6] = 0.0
+    mujoco.mj_step(model, data, nstep=50)  # settle on the table
+    start = data.qpos[qpos:qpos + 2].copy()
+    data.qvel[qvel:qvel + 2] = velocity
+    closest = np.inf
+    for _ in range(60):  # 2.4 s, one control step at a time
+        mujoco.mj_step(model, data, nstep=20)
+        closest = min(closest, float(np.linalg.norm(data.qpos[qpos:qpos + 2] - start - target)))
+    return closest
 
 
 def test_recorded_fetch_episode_has_images_and_replayable_states():
