@@ -357,7 +357,8 @@ class NutAssemblySquareExpert(StackExpert):
     # their lowest point is this far above the table: IIWA's and Jaco's would otherwise stub on it,
     # stop closing short of the handle and catch it by its edge.
     tip_clearance = 0.001
-    # The nut goes down only while its centre is this close over the peg's (the hole leaves ~4 mm).
+    # The nut goes down only while its centre is this close over the peg's (the 4.6 cm hole leaves the
+    # 3.2 cm peg 7 mm a side when square, less when the nut is tilted or a little turned).
     lower_align_tol = 0.003
 
     def build_phases(self) -> list[Phase]:
