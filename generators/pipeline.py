@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -224,6 +224,8 @@ class GenerationSummary:
     episodes_run: int = 0  # episodes the workers completed (kept or not)
     calls: int = 0  # worker calls they took (episodes_run / calls = the mean batch)
     episode_cpu_s: float = 0.0  # CPU seconds the workers spent inside those episodes
+    # Per env, "seed S: reason" of each attempt that raised or kept crashing its worker (counted as failed)
+    errors: dict[str, list[str]] = field(default_factory=dict)
 
     @property
     def complete(self) -> bool:
@@ -287,6 +289,7 @@ def generate(
         episodes_run=stats.completed if stats else 0,
         calls=stats.calls if stats else 0,
         episode_cpu_s=stats.episode_cpu_s if stats else 0.0,
+        errors={g.plan.env_id: g.errors for g in generations if g.errors},
     )
 
 

@@ -12,7 +12,10 @@ fresh actor and every episode of each of its unfinished batches is re-run (alone
 episode which kills its worker takes no batch-mates down with it again), same seed, at most
 `max_retries` times; nothing is lost and, because Ray itself never retries (`max_task_retries=0`
 in cluster.ACTOR_DEFAULTS) and a batch's outcomes arrive together or not at all, nothing runs
-twice to completion.
+twice to completion. An episode whose worker died more than `max_retries` times (a seed that
+crashes its simulator every time) is handed back as a failed outcome whose reason says so, like
+an episode that raised: the run goes on with the next seeds instead of stopping at the same seed
+on every resume.
 """
 from __future__ import annotations
 
@@ -24,7 +27,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from generators.actors import EpisodeJob, EpisodeOutcome, SimulatorWorker
+from generators.actors import ERROR_PREFIX, EpisodeJob, EpisodeOutcome, SimulatorWorker
+from generators.experts.base import ExpertResult
 
 
 class JobSource(Protocol):
@@ -43,10 +47,6 @@ class JobSource(Protocol):
     # batches shrink near the end instead of leaving one worker busy with a big last batch.
 
 
-class EpisodeLost(RuntimeError):
-    """An episode's worker died more than `max_retries` times."""
-
-
 @dataclass
 class SchedulerStats:
     """What happened in one `run_episodes` call."""
@@ -56,6 +56,7 @@ class SchedulerStats:
     episode_cpu_s: float = 0.0  # CPU seconds the workers spent inside the completed episodes
     worker_deaths: int = 0
     retried: list[tuple[str, int]] = field(default_factory=list)  # (env id, seed) re-run after a death
+    given_up: list[tuple[str, int]] = field(default_factory=list)  # (env id, seed) failed: too many deaths
 
 
 BATCH_SECONDS = 0.2  # episodes per call: about this much work, so a call's ~2 ms cost is ~1% of it
@@ -240,10 +241,14 @@ def run_episodes(
             try:
                 outcomes = ray.get(ref)
             except RayActorError as exc:
-                _worker_died(pool, slot, generation, batch, exc, stats, retries, max_retries, load)
-                for job in batch:
+                for job, deaths in _worker_died(pool, slot, generation, batch, exc, stats, retries, load):
+                    if deaths > max_retries:
+                        stats.given_up.append((job.env_id, job.seed))
+                        source.on_outcome(_given_up(job, deaths, exc))
+                        continue
+                    stats.retried.append((job.env_id, job.seed))
                     source.on_retry(job, _first_line(exc))
-                retry_queue.extend(batch)
+                    retry_queue.append(job)
                 continue
             stats.calls += 1
             for outcome in outcomes:
@@ -255,22 +260,28 @@ def run_episodes(
     return stats
 
 
-def _worker_died(pool, slot, generation, batch, exc, stats, retries, max_retries, load) -> None:
-    for job in batch:  # every episode of the batch is lost with its worker, not only the running one
+def _worker_died(pool, slot, generation, batch, exc, stats, retries, load) -> list[tuple[EpisodeJob, int]]:
+    """Replace the dead worker (once per death); each episode of its batch with its deaths so far
+    (every episode of the batch is lost with its worker, not only the running one)."""
+    counted = []
+    for job in batch:
         key = (job.env_id, job.seed, job.tag)
         retries[key] = retries.get(key, 0) + 1
-        if retries[key] > max_retries:
-            raise EpisodeLost(
-                f"{job.env_id} seed {job.seed}: its worker died {retries[key]} times "
-                f"(last: {_first_line(exc)}); see the Ray worker logs under /tmp/ray/session_latest/logs"
-            )
-        stats.retried.append((job.env_id, job.seed))
+        counted.append((job, retries[key]))
     if generation == pool.generations[slot]:  # the first sign of this death: replace the actor once
         stats.worker_deaths += 1
         print(f"worker {slot} died ({_first_line(exc)}); replacing it and re-running its episodes",
               file=sys.stderr)
         pool.replace(slot)
         load[slot] = 0
+    return counted
+
+
+def _given_up(job: EpisodeJob, deaths: int, exc: BaseException) -> EpisodeOutcome:
+    """The failed outcome of an episode that took its worker down `deaths` times."""
+    reason = (f"{ERROR_PREFIX}its worker died {deaths} times on this seed (last: {_first_line(exc)}); "
+              "see the Ray worker logs under /tmp/ray/session_latest/logs")
+    return EpisodeOutcome(job, ExpertResult(job.seed, False, 0, reason, 0.0), None, worker_pid=-1)
 
 
 def _first_line(exc: BaseException) -> str:

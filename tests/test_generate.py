@@ -371,3 +371,31 @@ def test_more_workers_than_the_cluster_has_cpus_is_an_error_not_a_hang(ray_local
 
     with pytest.raises(ValueError, match=r"3 workers need 3 CPUs but the Ray cluster has 2; use --workers 2"):
         WorkerPool(3)
+
+
+def test_a_seed_that_always_crashes_its_worker_becomes_a_failed_attempt(ray_local, tmp_path):
+    # Seed 1 kills its simulator process on every attempt: after 1 + 3 re-runs it is counted as a
+    # failed attempt naming the crashes, and the run goes on to the next seeds instead of stopping
+    # there (and stopping there again on every resume).
+    import tests.test_eval_faults  # noqa: F401  registers faulty/planar2/crash and its expert here
+    from generators.scheduling import WorkerPool
+
+    faults = tmp_path / "faults"
+    faults.mkdir()
+    (faults / "always").touch()
+    env_vars = {"FARM_ENV_MODULES": "envs._template.template,tests.test_eval_faults"}
+    # The workers import the faulty env too; num_cpus=0: this module's pool2 holds both CPUs.
+    pool = WorkerPool(1, num_cpus=0, runtime_env={"env_vars": env_vars})
+    plans = plan_envs(["faulty/planar2/crash"], GenerationSettings(
+        episodes=3, seed=0, no_images=True, config={"fault_seeds": [1], "fault_dir": str(faults)}))
+    try:
+        summary = pipeline.generate(plans, tmp_path / "out", progress=False, pool=pool, batch_size=1)
+    finally:
+        pool.close()
+    directory = tmp_path / "out" / "faulty__planar2__crash"
+    manifest = json.loads((directory / MANIFEST).read_text())
+    assert summary.complete and manifest["counts"] == {"attempted": 4, "kept": 3, "failed": 1}
+    assert summary.worker_deaths == 4 and summary.reruns >= 3  # (an episode queued behind it re-runs too)
+    assert [e.seed for e in FarmDataset(directory).episodes(images=False)] == [0, 2, 3]
+    (error,) = summary.errors["faulty/planar2/crash"]
+    assert error.startswith("seed 1: error: its worker died 4 times")

@@ -33,7 +33,6 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     from generators import recipe
     from generators.pipeline import GenerationError, generate
-    from generators.scheduling import EpisodeLost
 
     plans = _plans(args, recipe)  # every check happens here, before Ray or any simulator starts
     if args.workers < 1:
@@ -44,7 +43,7 @@ def run(args) -> int:
     try:
         summary = generate(plans, args.out, workers=args.workers, address=args.address,
                            progress=not args.no_progress)
-    except (GenerationError, EpisodeLost) as exc:
+    except GenerationError as exc:
         # What was committed is kept; the message names the env and the failing episode.
         print(f"farm generate: error: {exc}", file=sys.stderr)
         return 1
@@ -77,6 +76,9 @@ def _print_summary(summary, out: Path) -> None:
     for env_id, m in summary.manifests.items():
         if m.get("status_reason"):
             print(f"{env_id}: {m['status_reason']}", file=sys.stderr)
+    for env_id, errors in summary.errors.items():
+        print(f"{env_id}: {len(errors)} attempt(s) counted as failed because they raised or crashed their "
+              f"worker, e.g. {errors[0]}", file=sys.stderr)
     extra = f", {summary.worker_deaths} worker(s) replaced, {summary.reruns} episode(s) re-run" \
         if summary.worker_deaths else ""
     print(f"done in {summary.seconds:.1f} s{extra}; check with `farm verify {out}`", file=sys.stderr)
