@@ -1,7 +1,7 @@
 """Generation throughput: `farm generate` on 1 and 2 Ray workers against a bare single-process loop.
 
-    .venv/bin/python benchmarks/generation.py [--env metaworld/sawyer/reach-v3] [--episodes 40]
-        [--image-size 64] [--scale-env template/planar2/reach] [--json FILE]
+    .venv/bin/python benchmarks/generation.py [--env metaworld/sawyer/reach-v3] [--episodes 200]
+        [--image-episodes 10] [--image-size 64] [--scale-env template/planar2/reach] [--json FILE]
 
 Prints one JSON object, every number measured in this run on this machine:
 - `state_only` and `images` (best of --repeats interleaved rounds): episodes/s of the bare loop
@@ -264,7 +264,11 @@ def main() -> int:
         return _bare_loop_child(sys.argv[2])
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--env", default="metaworld/sawyer/reach-v3")
-    parser.add_argument("--episodes", type=int, default=40, help="episodes per measurement")
+    # 200 state-only episodes of reach-v3 take ~5 s per side: long enough that the first (unmeasured,
+    # unbatched) calls and the last, shrinking batches weigh as little as in a real dataset's run;
+    # at 40 (~1 s) they cost the farm's 2 workers about a tenth of their rate.
+    parser.add_argument("--episodes", type=int, default=200, help="state-only episodes per measurement")
+    parser.add_argument("--image-episodes", type=int, default=10, help="episodes with images per measurement")
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--scale-env", default="template/planar2/reach", help="fast env for the 100 vs 2,000 run")
     parser.add_argument("--repeats", type=int, default=2, help="rounds per measurement; the best is reported")
@@ -279,7 +283,8 @@ def main() -> int:
     # One CPU more than the machine has: the 1- and 2-worker pools live side by side (each warmed once)
     # but only one of them runs at a time.
     cluster.connect(num_cpus=(os.cpu_count() or 1) + 1)
-    report = {"env": args.env, "episodes": args.episodes, "machine": {"cores": os.cpu_count(),
+    report = {"env": args.env, "episodes": args.episodes, "image_episodes": args.image_episodes,
+              "machine": {"cores": os.cpu_count(),
               "load_avg_at_start": os.getloadavg(), "sched_autogroup": _autogroup()}}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -288,7 +293,7 @@ def main() -> int:
         image_cfg = envs.resolve_config(spec, {"image_size": args.image_size})
         if not args.skip_images:
             cameras = image_cfg["cameras"] or list(spec.embodiment.cameras)
-            episodes = max(4, args.episodes // 4)
+            episodes = args.image_episodes
             report["images"] = {"image_size": args.image_size, "cameras": cameras,
                                 **compare(args.env, episodes, image_cfg, tmp / "images", args.repeats)}
         if not args.skip_scale:
