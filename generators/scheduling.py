@@ -59,7 +59,10 @@ class SchedulerStats:
     given_up: list[tuple[str, int]] = field(default_factory=list)  # (env id, seed) failed: too many deaths
 
 
-BATCH_SECONDS = 0.2  # episodes per call: about this much work, so a call's ~2 ms cost is ~1% of it
+# Episodes per call: about this much work, so a call's ~2 ms cost is ~0.4% of it; 0.5 s gave 2-worker
+# runs of 27 ms episodes 4-6% more episodes/s than 0.2 s (8 against 5.5 episodes per call), and a
+# worker that dies, a Ctrl-C or a progress update waits for at most this much more work.
+BATCH_SECONDS = 0.5
 MAX_BATCH = 32
 
 
