@@ -10,15 +10,17 @@ ones are not queued behind a busy worker, so that no worker idles at the end. A 
 (`kill -9`, segfault, OOM) is detected by the `RayActorError` of its calls: it is replaced by a
 fresh actor and every episode of each of its unfinished batches is re-run (alone, so that an
 episode which kills its worker takes no batch-mates down with it again), same seed, at most
-`max_retries` times; nothing is lost and, because Ray itself never retries (`max_task_retries=0`
-in cluster.ACTOR_DEFAULTS) and a batch's outcomes arrive together or not at all, nothing runs
-twice to completion. An episode whose worker died more than `max_retries` times (a seed that
+`max_retries` times (only the episodes of the call it was running count against that: an actor
+runs its calls in order, so those queued behind it never started); nothing is lost and, because
+Ray itself never retries (`max_task_retries=0` in cluster.ACTOR_DEFAULTS) and a batch's outcomes
+arrive together or not at all, nothing runs twice to completion. An episode whose worker died more than `max_retries` times (a seed that
 crashes its simulator every time) is handed back as a failed outcome whose reason says so, like
 an episode that raised: the run goes on with the next seeds instead of stopping at the same seed
 on every resume.
 """
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import sys
@@ -199,7 +201,9 @@ def run_episodes(
 
     stats = SchedulerStats()
     sizer = BatchSizer(fixed=batch_size)
-    in_flight: dict[Any, tuple[int, int, list[EpisodeJob]]] = {}  # ref -> (slot, generation, batch)
+    in_flight: dict[Any, tuple[int, int, list[EpisodeJob], int]] = {}  # ref -> (slot, generation, batch, call no.)
+    running: dict[tuple[int, int], int] = {}  # (slot, generation) of a dead worker -> the call it was running
+    calls = itertools.count()
     retry_queue: deque[EpisodeJob] = deque()
     retries: dict[tuple[str, int, Any], int] = {}
     load = [0] * len(pool)
@@ -231,20 +235,26 @@ def run_episodes(
                 if not batch:
                     return
                 ref = pool.actors[slot].run_episodes.remote(batch)
-                in_flight[ref] = (slot, pool.generations[slot], batch)
+                in_flight[ref] = (slot, pool.generations[slot], batch, next(calls))
                 load[slot] += 1
 
     fill()
     while in_flight:
         ready, _ = ray.wait(list(in_flight), num_returns=1)
         for ref in ready:
-            slot, generation, batch = in_flight.pop(ref)
+            slot, generation, batch, call = in_flight.pop(ref)
             if generation == pool.generations[slot]:
                 load[slot] -= 1
             try:
                 outcomes = ray.get(ref)
             except RayActorError as exc:
-                for job, deaths in _worker_died(pool, slot, generation, batch, exc, stats, retries, load):
+                # An actor runs its calls in order: the oldest of the dead worker's calls was running,
+                # the later ones were queued behind it and are re-run without being charged a death.
+                died = (slot, generation)
+                if died not in running:
+                    running[died] = min([c for sl, g, _, c in in_flight.values() if (sl, g) == died] + [call])
+                charged = call == running[died]
+                for job, deaths in _worker_died(pool, slot, generation, batch, exc, stats, retries, load, charged):
                     if deaths > max_retries:
                         stats.given_up.append((job.env_id, job.seed))
                         source.on_outcome(_given_up(job, deaths, exc))
@@ -263,13 +273,14 @@ def run_episodes(
     return stats
 
 
-def _worker_died(pool, slot, generation, batch, exc, stats, retries, load) -> list[tuple[EpisodeJob, int]]:
-    """Replace the dead worker (once per death); each episode of its batch with its deaths so far
-    (every episode of the batch is lost with its worker, not only the running one)."""
+def _worker_died(pool, slot, generation, batch, exc, stats, retries, load, charged) -> list[tuple[EpisodeJob, int]]:
+    """Replace the dead worker (once per death); each episode of one of its lost calls with the
+    deaths it is charged with so far. Every episode of the running call is charged (the one that ran
+    is not known), those of a call queued behind it are not."""
     counted = []
     for job in batch:
         key = (job.env_id, job.seed, job.tag)
-        retries[key] = retries.get(key, 0) + 1
+        retries[key] = retries.get(key, 0) + (1 if charged else 0)
         counted.append((job, retries[key]))
     if generation == pool.generations[slot]:  # the first sign of this death: replace the actor once
         stats.worker_deaths += 1

@@ -376,7 +376,8 @@ def test_more_workers_than_the_cluster_has_cpus_is_an_error_not_a_hang(ray_local
 def test_a_seed_that_always_crashes_its_worker_becomes_a_failed_attempt(ray_local, tmp_path):
     # Seed 1 kills its simulator process on every attempt: after 1 + 3 re-runs it is counted as a
     # failed attempt naming the crashes, and the run goes on to the next seeds instead of stopping
-    # there (and stopping there again on every resume).
+    # there (and stopping there again on every resume). Seed 2, queued behind it on the one worker
+    # each time, is re-run without being charged for those deaths: it is kept.
     import tests.test_eval_faults  # noqa: F401  registers faulty/planar2/crash and its expert here
     from generators.scheduling import WorkerPool
 
