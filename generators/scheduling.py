@@ -13,10 +13,10 @@ episode which kills its worker takes no batch-mates down with it again), same se
 `max_retries` times (only the episodes of the call it was running count against that: an actor
 runs its calls in order, so those queued behind it never started); nothing is lost and, because
 Ray itself never retries (`max_task_retries=0` in cluster.ACTOR_DEFAULTS) and a batch's outcomes
-arrive together or not at all, nothing runs twice to completion. An episode whose worker died more than `max_retries` times (a seed that
-crashes its simulator every time) is handed back as a failed outcome whose reason says so, like
-an episode that raised: the run goes on with the next seeds instead of stopping at the same seed
-on every resume.
+arrive together or not at all, nothing runs twice to completion. An episode whose worker died
+more than `max_retries` times (a seed that crashes its simulator every time) is handed back as a
+failed outcome whose reason says so, like an episode that raised: the run goes on with the next
+seeds instead of stopping at the same seed on every resume.
 """
 from __future__ import annotations
 
@@ -58,12 +58,12 @@ class SchedulerStats:
     episode_cpu_s: float = 0.0  # CPU seconds the workers spent inside the completed episodes
     worker_deaths: int = 0
     retried: list[tuple[str, int]] = field(default_factory=list)  # (env id, seed) re-run after a death
-    given_up: list[tuple[str, int]] = field(default_factory=list)  # (env id, seed) failed: too many deaths
 
 
-# Episodes per call: about this much work, so a call's ~2 ms cost is ~0.4% of it; 0.5 s gave 2-worker
-# runs of 27 ms episodes 4-6% more episodes/s than 0.2 s (8 against 5.5 episodes per call), and a
-# worker that dies, a Ctrl-C or a progress update waits for at most this much more work.
+# Episodes per call: about this much work, so a call's ~2 ms cost is ~0.4% of it. In a one-off A/B on
+# the 2-core machine, 0.5 s gave 2-worker runs of 27 ms episodes 4-6% more episodes/s than 0.2 s
+# (8 against 5.5 episodes per call); a worker that dies, a Ctrl-C or a progress update waits for at
+# most this much more work.
 BATCH_SECONDS = 0.5
 MAX_BATCH = 32
 
@@ -256,7 +256,6 @@ def run_episodes(
                 charged = call == running[died]
                 for job, deaths in _worker_died(pool, slot, generation, batch, exc, stats, retries, load, charged):
                     if deaths > max_retries:
-                        stats.given_up.append((job.env_id, job.seed))
                         source.on_outcome(_given_up(job, deaths, exc))
                         continue
                     stats.retried.append((job.env_id, job.seed))
@@ -275,8 +274,8 @@ def run_episodes(
 
 def _worker_died(pool, slot, generation, batch, exc, stats, retries, load, charged) -> list[tuple[EpisodeJob, int]]:
     """Replace the dead worker (once per death); each episode of one of its lost calls with the
-    deaths it is charged with so far. Every episode of the running call is charged (the one that ran
-    is not known), those of a call queued behind it are not."""
+    deaths it is charged with so far. Every episode of the running call is charged (which of them
+    was running is not known), those of a call queued behind it are not."""
     counted = []
     for job in batch:
         key = (job.env_id, job.seed, job.tag)

@@ -111,22 +111,15 @@ def test_lift_expert_succeeds(env_id):
     env.close()
 
 
-def test_nut_assembly_expert_fits_the_nut_on_the_peg():
-    env = envs.make("robosuite/panda/NutAssemblySquare", render_images=False)
+# kinova3 seed 0 held the nut 6 cm beyond the peg, tilted 24 degrees, and jammed it on the peg's edge,
+# at the edge of the arm's reach; the nut turned to put its handle nearer the base and lowered only
+# while centred fits.
+@pytest.mark.parametrize("robot", ["panda", "kinova3"])
+def test_nut_assembly_expert_fits_the_nut_on_the_peg(robot):
+    env_id = f"robosuite/{robot}/NutAssemblySquare"
+    env = envs.make(env_id, render_images=False)
     rs = env.unwrapped.rs
-    _, result = rollout(env, expert_for("robosuite/panda/NutAssemblySquare"), 0, record=False)
-    nut, peg = (rs.sim.data.body_xpos[i] for i in (rs.obj_body_id["SquareNut"], rs.peg1_body_id))
-    env.close()
-    assert result.success, f"seed 0: {result.reason} after {result.steps} steps"
-    assert np.abs(nut[:2] - peg[:2]).max() < 0.01 and nut[2] < peg[2], f"nut at {nut}, peg at {peg}"
-
-
-def test_nut_assembly_expert_reaches_the_peg_at_the_edge_of_kinova3s_reach():
-    # Seed 0 held the nut 6 cm beyond the peg, tilted 24 degrees, and jammed it on the peg's edge;
-    # the nut turned to put its handle nearer the base and lowered only while centred fits.
-    env = envs.make("robosuite/kinova3/NutAssemblySquare", render_images=False)
-    rs = env.unwrapped.rs
-    _, result = rollout(env, expert_for("robosuite/kinova3/NutAssemblySquare"), 0, record=False)
+    _, result = rollout(env, expert_for(env_id), 0, record=False)
     nut, peg = (rs.sim.data.body_xpos[i] for i in (rs.obj_body_id["SquareNut"], rs.peg1_body_id))
     env.close()
     assert result.success, f"seed 0: {result.reason} after {result.steps} steps"
