@@ -1,7 +1,7 @@
 """Episodes/s of `farm eval` against the usual ways to evaluate, same policy, envs, seeds and episodes.
 
-    .venv/bin/python benchmarks/evaluation.py [--env ID] [--episodes N] [--workers W] [--image-size S]
-        [--repeats R] [--modes images state]
+    .venv/bin/python benchmarks/evaluation.py [--env ID] [--episodes N] [--state-episodes N]
+        [--workers W] [--image-size S] [--repeats R] [--modes images state]
 
 (a) sequential: the official HPT style, one env, one episode after another;
 (b) vector: a Gymnasium AsyncVectorEnv of W envs with the policy batched in the main process, each
@@ -128,7 +128,8 @@ def farm(env_id: str, config: dict, seeds: list[int], workers: int, render_threa
     window = max(r.finished_at for r in records) - first_start
     cpu = {k: 1000 * v / len(records) for k, v in summary.cpu_s.items()}
     return {"episodes_per_s": len(records) / window, "success_rate": sum(bool(r.success) for r in records) / len(records),
-            "render_threads": render_threads, "cpu_ms_per_episode": {**cpu, "total": sum(cpu.values())}}
+            "render_threads": render_threads, "cpu_ms_per_episode": {**cpu, "total": sum(cpu.values())},
+            "episodes_per_call": summary.ran / max(summary.calls, 1)}
 
 
 def measure(env_id: str, images: bool, args) -> dict:
@@ -136,7 +137,7 @@ def measure(env_id: str, images: bool, args) -> dict:
     reported (this machine's speed drifts by tens of percent within minutes: interleaved rounds give
     every side the same chances), the bound from the least CPU time per episode (a) took."""
     config = env_config(env_id, images, args.image_size)
-    seeds = list(range(args.seed, args.seed + args.episodes))
+    seeds = list(range(args.seed, args.seed + (args.episodes if images else args.state_episodes)))
     rounds: dict[str, list[dict]] = {"sequential": [], "vector": [], "farm": []}
     for _ in range(args.repeats):
         rounds["sequential"].append(sequential(env_id, config, seeds))
@@ -171,7 +172,10 @@ GOALS = [(mode, what, key, at_least) for mode in ("images", "state")
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--env", default="metaworld/sawyer/reach-v3")
-    parser.add_argument("--episodes", type=int, default=8)
+    parser.add_argument("--episodes", type=int, default=8, help="episodes with images")
+    parser.add_argument("--state-episodes", type=int, default=400,
+                        help="state-only episodes (about 30 ms each: 40 would last under a second, most of it "
+                             "the first and last calls)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--seed", type=int, default=0)
@@ -182,7 +186,8 @@ def main() -> None:
 
     cluster.connect(num_cpus=args.workers)
     started = time.time()
-    result = {"benchmark": "evaluation", "env": args.env, "episodes": args.episodes, "workers": args.workers,
+    result = {"benchmark": "evaluation", "env": args.env, "episodes": args.episodes,
+              "state_episodes": args.state_episodes, "workers": args.workers,
               "image_size": args.image_size, "cores": len(os.sched_getaffinity(0)),
               "load_avg_before": os.getloadavg()}
     for mode in args.modes:

@@ -1,12 +1,20 @@
 """The evaluation driver: build -> schedule -> collect -> write.
 
-Each simulator worker runs one episode at a time with the next one already queued behind it, so an
-env starts its next episode the moment one ends and never waits for the slowest episode of a batch.
+Each simulator worker runs one call at a time with the next one already queued behind it, so an env
+starts its next episode the moment one ends and never waits for the slowest episode of a batch. A
+call runs one episode, or, for short episodes of the expert or random policy, a few of the same env:
+about `BATCH_SECONDS` of them (sized from measured episode times, generators.scheduling.BatchSizer),
+since a Ray call costs the driver and the worker about a millisecond each, several percent of a
+30 ms state-only episode. Videos and checkpoint episodes run one per call.
+
 The driver watches heartbeats: a worker stuck in a step longer than the step timeout is killed and
-restarted by Ray, and its episode goes back to the queue with the same seed, at most `retries` times,
-then is recorded as a simulator error. A checkpoint's policy server that dies is replaced
-(evaluation/servers.py); the episodes it was serving are re-run the same way and, after `retries`,
-recorded as server errors.
+restarted by Ray, and the episode it was in (the heartbeat names it) goes back to the queue with the
+same seed, at most `retries` times, then is recorded as a simulator error. A worker that dies in a
+call of one episode charges that episode the same way. One that dies in a batch of several (which
+episode killed it is unknown) sends every episode of the batch back to run alone, uncharged; a seed
+that crashes its worker then does so alone and is charged. A checkpoint's policy server that dies is
+replaced (evaluation/servers.py); the episodes it was serving are re-run the same way and, after
+`retries`, recorded as server errors.
 """
 from __future__ import annotations
 
@@ -18,19 +26,22 @@ from pathlib import Path
 from typing import Any
 
 from evaluation.plan import EvalConfig, EvalPlan, build_plan
+from evaluation.policies import EXPERT, RANDOM
 from evaluation.progress import CpuUsage, Progress
 from evaluation.records import SERVER_ERROR, SIM_ERROR, EpisodeRecord
 from evaluation.servers import PolicyServers
 from evaluation.store import ResultsStore
 from evaluation.tasks import EpisodeTask
 from evaluation.worker import EpisodeOutcome, simulator_worker_actor
+from generators.scheduling import BatchSizer
 
 HEARTBEAT_EVERY_S = 1.0
 HEARTBEAT_GRACE_S = 5.0  # a worker that cannot answer its heartbeat this long holds the GIL: stuck
 MAKE_TIMEOUT_S = 300.0  # creating an env (model compile, first GL context) is slow but bounded
 KILL_WAIT_S = 30.0  # a killed worker whose episode has not failed by then is watched (and killed) again
 WORKER_START_TIMEOUT_S = 600.0
-PIPELINE = 2  # episodes per worker (one running, one queued), so it never waits for the driver between episodes
+PIPELINE = 2  # calls per worker (one running, one queued), so it never waits for the driver between episodes
+BATCH_SECONDS = 0.3  # a batch of short episodes is about this much work: the call's cost is ~0.5% of it
 
 
 @dataclass
@@ -44,6 +55,7 @@ class EvalSummary:
     policy_batches: dict[str, dict[str, float]] = field(default_factory=dict)
     # CPU seconds the driver and the simulator workers spent while episodes ran (env creation excluded)
     cpu_s: dict[str, float] = field(default_factory=dict)
+    calls: int = 0  # worker calls that returned episodes (a call runs one episode or a batch)
 
     @property
     def episodes_per_s(self) -> float:
@@ -66,6 +78,7 @@ def evaluate(config: EvalConfig, progress_stream=None) -> EvalSummary:
             finally:
                 summary.policy_batches = run.policy_stats()
                 summary.cpu_s = run.cpu_seconds()
+                summary.calls = run.calls
                 run.close()
             progress.maybe_print(force=True)
             summary.ran = run.recorded
@@ -87,12 +100,15 @@ class _Run:
         self.cpu = CpuUsage()
         self.servers = PolicyServers(plan, self.config.batch_wait_s)
         self.workers: list[Any] = []
-        self.busy: dict[Any, tuple[int, EpisodeTask, int]] = {}  # ref -> (worker, task, its server's generation)
+        self.sizer = BatchSizer(target_s=BATCH_SECONDS)
+        self.calls = 0
+        # ref -> (worker, the call's episodes, each one's server generation)
+        self.busy: dict[Any, tuple[int, list[EpisodeTask], list[int]]] = {}
         self.in_flight: dict[int, list[Any]] = defaultdict(list)  # worker -> its refs, oldest first
         self.recovering: dict[Any, int] = {}  # ready() ref -> worker being restarted
         self.last_env: dict[int, str] = {}
         self.beats: dict[Any, tuple[int, float]] = {}  # heartbeat ref -> (worker, sent at)
-        self.kill_reasons: dict[int, str] = {}
+        self.kill_reasons: dict[int, tuple[str, Any]] = {}  # worker -> (why it was killed, the episode's key or None)
         self.killed_at: dict[int, float] = {}
 
     # ---- build ---------------------------------------------------------------------------------
@@ -187,37 +203,76 @@ class _Run:
                     task = _take(queue, self.last_env.get(worker), waiting)
                     if task is None:
                         return
-                    self._submit(worker, task)
+                    self._submit(worker, self._batch(task, queue))
 
-    def _submit(self, worker: int, task: EpisodeTask) -> None:
-        self.last_env[worker] = task.env
-        server, generation = self.servers.handle(task.policy)
-        ref = self.workers[worker].run_episode.remote(task, server)
-        self.busy[ref] = (worker, task, generation)
+    def _batch(self, first: EpisodeTask, queue: deque) -> list[EpisodeTask]:
+        """`first` and, if its episodes are short, more of the same env from `queue`: about
+        BATCH_SECONDS of work, fewer as the queue runs out (the last calls are small)."""
+        if not _batchable(first):
+            return [first]
+        limit = self.sizer.limit(len(queue) + 1, len(self.workers) * PIPELINE)
+        batch, planned, i = [first], self.sizer.cost_of(first.env), 0
+        while i < len(queue) and len(batch) < limit and planned < 1.0:
+            task = queue[i]
+            if task.env == first.env and _batchable(task) and task.env_config == first.env_config:
+                del queue[i]
+                batch.append(task)
+                planned += self.sizer.cost_of(task.env)
+            else:
+                i += 1
+        return batch
+
+    def _submit(self, worker: int, tasks: list[EpisodeTask]) -> None:
+        self.last_env[worker] = tasks[-1].env
+        handles = [self.servers.handle(task.policy) for task in tasks]
+        servers = [server for server, _ in handles]
+        ref = self.workers[worker].run_episodes.remote(tasks, servers if any(servers) else None)
+        self.busy[ref] = (worker, tasks, [generation for _, generation in handles])
         self.in_flight[worker].append(ref)
 
     def _collect(self, ref, queue: deque) -> None:
-        """Record a finished episode, or requeue it after a crash."""
+        """Record a call's finished episodes, or requeue them after a crash."""
         import ray
 
-        worker, task, generation = self.busy.pop(ref)
+        worker, tasks, generations = self.busy.pop(ref)
         running = self.in_flight[worker][0] == ref  # actor tasks run in order: the oldest was running
         self.in_flight[worker].remove(ref)
         try:
-            outcome: EpisodeOutcome = ray.get(ref)
+            outcomes: list[EpisodeOutcome] = ray.get(ref)
         except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError) as exc:
             if running:
                 self.killed_at.pop(worker, None)
-                reason = self.kill_reasons.pop(worker, None) or f"worker died ({type(exc).__name__})"
-                self._requeue_or_fail(task, queue, reason, worker=self.names[worker])
-                # The episodes queued behind it died with the actor without running: not their fault.
+                reason, culprit = self.kill_reasons.pop(worker, None) or (f"worker died ({type(exc).__name__})", None)
+                self._worker_lost(tasks, culprit, reason, queue, self.names[worker])
+                # The calls queued behind it died with the actor without running: not their fault.
                 for queued in self.in_flight.pop(worker, []):
-                    queue.appendleft(self.busy.pop(queued)[1])
+                    queue.extendleft(reversed(self.busy.pop(queued)[1]))
             else:
-                queue.appendleft(task)  # it was only waiting behind the failed episode: not its fault
+                queue.extendleft(reversed(tasks))  # they were only waiting behind the failed call: not their fault
             if worker not in self.recovering.values():
                 self._recover(worker)
             return
+        self.calls += 1
+        for task, outcome, generation in zip(tasks, outcomes, generations):
+            if _batchable(task):
+                self.sizer.observe_seconds(task.env, outcome.cpu_time_s)
+            self._outcome(task, outcome, generation, queue)
+
+    def _worker_lost(self, tasks: list[EpisodeTask], culprit, reason: str, queue: deque, worker: str) -> None:
+        """The worker died running `tasks`. The episode that was running (`culprit`: known when the
+        worker was killed for a hang, or when the call had one episode) is charged a retry; the
+        others of a batch are re-run uncharged, alone."""
+        if culprit is None and len(tasks) == 1:
+            culprit = tasks[0].key
+        for task in reversed(tasks):  # appendleft in reverse: they run again in their order
+            if task.key == culprit:
+                self._requeue_or_fail(task, queue, reason, worker=worker)
+            else:
+                note = (f"re-run alone: {reason} in a call of {len(tasks)} episodes with this one"
+                        f"{'' if culprit is None else f' (seed {culprit.seed} was running)'}")
+                queue.appendleft(task.retried(note, charged=False))
+
+    def _outcome(self, task: EpisodeTask, outcome: EpisodeOutcome, generation: int, queue: deque) -> None:
         if outcome.status == SERVER_ERROR:
             dead = self.servers.lost(task.policy, generation)
             self._requeue_or_fail(task, queue, f"{dead}; {outcome.error}", worker=outcome.worker, status=SERVER_ERROR)
@@ -228,7 +283,7 @@ class _Run:
 
     def _requeue_or_fail(self, task: EpisodeTask, queue: deque, reason: str, worker: str,
                          status: str = SIM_ERROR) -> None:
-        if task.retries < self.config.retries:
+        if task.charged_retries < self.config.retries:
             queue.appendleft(task.retried(reason))
             return
         final = task.retried(reason)
@@ -316,17 +371,19 @@ class _Run:
         if beat["phase"] not in ("make", "reset", "step", "policy") or beat["busy_s"] <= limit:
             return
         reason = f"{beat['phase']} hung for more than {limit:g}s (step timeout)"
-        running = self.busy.get(next(iter(self.in_flight[worker]), None))
-        if beat["phase"] == "policy" and running and running[2] >= 0:
+        _, tasks, generations = self.busy.get(next(iter(self.in_flight[worker]), None), (None, [], []))
+        hung = next((i for i, task in enumerate(tasks) if task.key == beat["doing"]), None)
+        if beat["phase"] == "policy" and hung is not None and generations[hung] >= 0:
             # A checkpoint's action that does not come: the server is stuck, not the simulator.
-            self.servers.kill(running[1].policy, running[2], f"no action within the step timeout ({limit:g}s)")
+            self.servers.kill(tasks[hung].policy, generations[hung], f"no action within the step timeout ({limit:g}s)")
         else:
-            self._kill(worker, reason)
+            self._kill(worker, reason, beat["doing"])
 
-    def _kill(self, worker: int, reason: str) -> None:
+    def _kill(self, worker: int, reason: str, culprit=None) -> None:
         import ray
 
-        self.kill_reasons[worker] = reason  # its episode's failure is then reported as a hang, not a crash
+        # Its episode's failure is then reported as a hang, not a crash, and charged to `culprit`.
+        self.kill_reasons[worker] = (reason, culprit)
         self.killed_at[worker] = time.monotonic()
         ray.kill(self.workers[worker], no_restart=False)
 
@@ -342,6 +399,11 @@ class _Run:
 
         for actor in self.workers + self.servers.actors():
             ray.kill(actor, no_restart=True)
+
+
+def _batchable(task: EpisodeTask) -> bool:
+    """Whether `task` may share a call: a short episode of a policy that runs in the worker."""
+    return task.policy_kind in (EXPERT, RANDOM) and not task.solo
 
 
 def _take(queue: deque, env: str | None, waiting: set[str] = frozenset()) -> EpisodeTask | None:

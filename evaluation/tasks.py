@@ -16,12 +16,26 @@ class EpisodeTask:
     seed: int
     env_config: dict[str, Any] = field(hash=False, compare=False)  # envs.make overrides
     video: bool = False
-    retries: int = 0
+    retries: int = 0  # times it was re-run
     retry_reasons: tuple[str, ...] = ()
+    # Re-runs not counted against --retries: the worker died running a batch of several episodes,
+    # so which of them caused it is not known. Such an episode runs alone from then on (`solo`).
+    free_retries: int = 0
+
+    @property
+    def solo(self) -> bool:
+        """Runs in a call of its own (a video's episode, or one re-run after its batch's worker died)."""
+        return self.video or self.free_retries > 0
+
+    @property
+    def charged_retries(self) -> int:
+        """Re-runs counted against --retries."""
+        return self.retries - self.free_retries
 
     @property
     def key(self) -> EpisodeKey:
         return EpisodeKey(self.policy, self.env, self.seed)
 
-    def retried(self, reason: str) -> "EpisodeTask":
-        return replace(self, retries=self.retries + 1, retry_reasons=self.retry_reasons + (reason,))
+    def retried(self, reason: str, charged: bool = True) -> "EpisodeTask":
+        return replace(self, retries=self.retries + 1, retry_reasons=self.retry_reasons + (reason,),
+                       free_retries=self.free_retries + (not charged))

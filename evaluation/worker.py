@@ -1,7 +1,8 @@
-"""SimulatorWorker: a Ray actor that keeps envs alive and runs whole episodes, one at a time.
+"""SimulatorWorker: a Ray actor that keeps envs alive and runs whole episodes, a batch per call.
 
-The worker reports what it is doing through `heartbeat()` (its own thread), so the scheduler can
-see a step that hangs and replace the actor; the episode is then re-run with the same seed.
+The worker reports what it is doing through `heartbeat()` (its own thread): the phase and the key of
+the episode it is in, so the scheduler can see a step that hangs, replace the actor and re-run that
+episode with the same seed.
 """
 from __future__ import annotations
 
@@ -42,6 +43,7 @@ class EpisodeOutcome:
     error: str | None = None
     retryable: bool = False  # a simulator or policy-server failure: re-run the episode with the same seed
     video_mp4: bytes | None = None
+    cpu_time_s: float = 0.0  # CPU the worker's process spent on the episode (sizes the scheduler's batches)
 
 
 class SimulatorWorker:
@@ -62,7 +64,7 @@ class SimulatorWorker:
         self._envs: OrderedDict[str, Any] = OrderedDict()
         self._phase: str | None = None
         self._since = 0.0
-        self._doing = ""
+        self._doing = None  # the EpisodeKey of the episode running now
 
     @ray.method(concurrency_group="episodes")
     def ready(self) -> str:
@@ -110,23 +112,35 @@ class SimulatorWorker:
 
     @ray.method(concurrency_group="watch")
     def heartbeat(self) -> dict[str, Any]:
-        """The current phase ("make", "reset", "step", "policy" or None) and how long it has lasted."""
+        """The current phase ("make", "reset", "step", "policy" or None), how long it has lasted and
+        the key of the episode it belongs to (`doing`)."""
         busy = time.monotonic() - self._since if self._phase else 0.0
         return {"phase": self._phase, "busy_s": busy, "doing": self._doing, "worker": self.name}
 
     @ray.method(concurrency_group="episodes")
+    def run_episodes(self, tasks: list[EpisodeTask], servers: list | None = None) -> list[EpisodeOutcome]:
+        """Run each task in turn (see `run_episode`); their outcomes, in order.
+
+        One call for several short episodes: a Ray call costs the driver and the worker about a
+        millisecond each, a few percent of a short state-only episode.
+        """
+        servers = servers or [None] * len(tasks)
+        return [self.run_episode(task, server) for task, server in zip(tasks, servers)]
+
     def run_episode(self, task: EpisodeTask, server=None) -> EpisodeOutcome:
         """Run `task` from env.reset(seed) to termination/truncation and say how it went.
 
         `server` is the PolicyServer of a checkpoint policy (handed with each episode rather than to
         the constructor, so a restarted worker needs nothing that may have left the object store).
         """
-        start = time.perf_counter()
-        self._doing = str(task.key)
+        start, cpu = time.perf_counter(), time.process_time()
+        self._doing = task.key
         try:
-            return self._run(task, server, start)
+            outcome = self._run(task, server, start)
         finally:
-            self._phase, self._doing = None, ""
+            self._phase, self._doing = None, None
+        outcome.cpu_time_s = time.process_time() - cpu
+        return outcome
 
     def _run(self, task: EpisodeTask, server, start: float) -> EpisodeOutcome:
         config = video_config(task) if task.video else task.env_config

@@ -83,15 +83,22 @@ class BatchSizer:
         self._seconds: dict[str, float] = {}  # env key -> mean seconds per episode
 
     def observe(self, outcome: EpisodeOutcome) -> None:
-        key, seconds = outcome.job.env_key, outcome.cpu_time_s or outcome.result.wall_time_s
+        self.observe_seconds(outcome.job.env_key, outcome.cpu_time_s or outcome.result.wall_time_s)
+
+    def observe_seconds(self, key: str, seconds: float) -> None:
+        """One more episode of env `key` (an env id with its config) took `seconds`."""
         last = self._seconds.get(key)
         self._seconds[key] = seconds if last is None else 0.8 * last + 0.2 * seconds
 
     def cost(self, job: EpisodeJob) -> float:
         """The share of a batch this job takes up (1.0 = a full batch)."""
+        return self.cost_of(job.env_key)
+
+    def cost_of(self, key: str) -> float:
+        """The share of a batch an episode of env `key` takes up."""
         if self.fixed:
             return 0.0
-        seconds = self._seconds.get(job.env_key)
+        seconds = self._seconds.get(key)
         return 1.0 if seconds is None else seconds / self.target_s
 
     def limit(self, jobs_left: int | None, slots: int) -> int:

@@ -86,6 +86,35 @@ def test_killed_worker_reruns_the_episode_with_the_same_seed(ray_local, tmp_path
     assert len(read_records(cfg.out)) == 3 and len((Path(cfg.out) / "records.jsonl").read_text().splitlines()) == 3
 
 
+def test_a_crash_in_a_batch_reruns_its_episodes_alone_and_charges_only_the_crasher(ray_local, tmp_path):
+    # Short episodes share calls; seed 5 kills its worker on every attempt, inside a batch at first.
+    cfg = _config(tmp_path, "faulty/planar2/crash", fault_seeds=[5], episodes=12, workers=1, retries=1)
+    (tmp_path / "faults" / "always").touch()
+    summary = evaluate(cfg)
+    assert summary.calls < summary.ran  # episodes were batched
+    by_seed = {r.seed: r for r in summary.records}
+    assert sorted(by_seed) == list(range(12))
+    crasher = by_seed.pop(5)
+    # One uncharged re-run (the batch's death: which episode caused it was not known), then alone:
+    # one charged retry (--retries 1), then the error.
+    assert crasher.status == SIM_ERROR and crasher.retries == 2 and "re-run alone" in crasher.retry_reasons[0]
+    assert "gave up after 3 attempts" in crasher.error
+    assert all(r.status == OK and r.success for r in by_seed.values())
+    rerun = [r for r in by_seed.values() if r.retries]
+    assert rerun and all(r.retries == 1 and "re-run alone" in r.retry_reasons[0] for r in rerun)
+    assert len((Path(cfg.out) / "records.jsonl").read_text().splitlines()) == 12
+
+
+def test_a_hang_in_a_batch_is_charged_to_the_episode_that_hung(ray_local, tmp_path):
+    cfg = _config(tmp_path, "faulty/planar2/hang", fault_seeds=[5], episodes=12, workers=1, step_timeout_s=1.5)
+    summary = evaluate(cfg)
+    by_seed = {r.seed: r for r in summary.records}
+    assert summary.calls < summary.ran and all(r.status == OK and r.success for r in by_seed.values())
+    assert by_seed[5].retries == 1 and "step hung" in by_seed[5].retry_reasons[0]
+    batch_mates = [r for s, r in by_seed.items() if r.retries and s != 5]
+    assert batch_mates and all(r.retries == 1 and "(seed 5 was running)" in r.retry_reasons[0] for r in batch_mates)
+
+
 def test_hanging_step_is_killed_after_the_step_timeout_and_retried(ray_local, tmp_path):
     cfg = _config(tmp_path, "faulty/planar2/hang", fault_seeds=[0], episodes=2, step_timeout_s=1.5)
     start = time.monotonic()
