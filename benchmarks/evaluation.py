@@ -1,12 +1,14 @@
 """Episodes/s of `farm eval` against the usual ways to evaluate, same policy, envs, seeds and episodes.
 
     .venv/bin/python benchmarks/evaluation.py [--env ID] [--episodes N] [--state-episodes N]
-        [--workers W] [--image-size S] [--repeats R] [--modes images state]
+        [--workers W] [--image-size S] [--repeats R] [--state-repeats R] [--modes images state]
 
 (a) sequential: the official HPT style, one env, one episode after another;
 (b) vector: a Gymnasium AsyncVectorEnv of W envs with the policy batched in the main process, each
     batch of W episodes running until its slowest one ends (LeRobot's approach);
-(c) bound: cores / CPU time of one episode's steps and renders, measured in (a).
+(c) bound: cores / CPU time of one episode's steps and renders, measured in (a);
+(a) x W: W processes running (a) at once on a share of the seeds each, started together: how close
+    this machine comes to (c) with W independent processes and no scheduler at all.
 farm: `evaluation.evaluate` with W simulator workers, timed from its first episode's start to its
 last one's end (Ray and env start-up excluded, as env creation is excluded from (a) and (b)). Its CPU
 time per episode (driver + simulator worker processes, over the scheduling loop) is set against (a)'s:
@@ -14,7 +16,7 @@ on a shared machine that ratio, unlike episodes/s, does not depend on what else 
 Each runs with one camera rendered every step ("images") and without ("state"). The policy is the
 env's scripted expert, computed beside the env (it reads privileged state) and, for (b), handed to
 the main process in `info`, which batches the actions. Each side runs `--repeats` interleaved rounds and
-the best is reported. Prints one JSON document, with the issue's goals met or missed under `goals`
+the best is reported (`--repeats` with images, `--state-repeats` without). Prints one JSON document, with the issue's goals met or missed under `goals`
 (also on stderr).
 """
 from __future__ import annotations
@@ -33,6 +35,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
+
+from benchmarks.timing import run_together, together, wait_for_go  # noqa: E402
 
 
 def env_config(env_id: str, images: bool, image_size: int) -> dict:
@@ -69,10 +73,13 @@ def make_wrapped(env_id: str, config: dict):
     return ExpertInInfo(envs.make(env_id, **config), env_id)
 
 
-def sequential(env_id: str, config: dict, seeds: list[int]) -> dict:
-    """(a): one env, episodes in sequence; also the CPU time they cost (for the bound)."""
+def sequential(env_id: str, config: dict, seeds: list[int], ready=None) -> dict:
+    """(a): one env, episodes in sequence; also the CPU time they cost (for the bound). `ready()`,
+    if given, is called after the set-up and returns when the timed loop may start."""
     env = make_wrapped(env_id, config)
     env.reset(seed=seeds[0])  # first render/JIT outside the timing, as env creation is
+    if ready is not None:
+        ready()
     steps = successes = 0
     wall, cpu = time.perf_counter(), time.process_time()  # process time counts llvmpipe's threads too
     for seed in seeds:
@@ -86,7 +93,24 @@ def sequential(env_id: str, config: dict, seeds: list[int]) -> dict:
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     env.close()
     return {"episodes_per_s": len(seeds) / wall, "success_rate": successes / len(seeds), "steps": steps,
-            "cpu_s_per_episode": cpu / len(seeds), "cpu_ms_per_step": 1000 * cpu / steps}
+            "cpu_s_per_episode": cpu / len(seeds), "cpu_ms_per_step": 1000 * cpu / steps,
+            "wall_s": wall, "cpu_s": cpu}
+
+
+def sequential_together(env_id: str, config: dict, seeds: list[int], workers: int) -> dict:
+    """(a) in `workers` processes at once, the seeds split between them: what this machine gives that
+    many independent processes (the bound assumes each core runs an episode as fast as one core alone
+    does; shared caches, memory bandwidth and the host's scheduling give less, and this shows how much)."""
+    parts = [seeds[i::workers] for i in range(workers)]
+    runs = run_together([[sys.executable, __file__, "--sequential",
+                          json.dumps({"env": env_id, "config": config, "seeds": part})] for part in parts])
+    return together(runs, len(seeds))
+
+
+def _sequential_child(spec: str) -> None:
+    """`--sequential SPEC`: one process of sequential_together."""
+    job = json.loads(spec)
+    print(json.dumps(sequential(job["env"], job["config"], job["seeds"], wait_for_go)), flush=True)
 
 
 def vector(env_id: str, config: dict, seeds: list[int], workers: int) -> dict:
@@ -138,21 +162,26 @@ def measure(env_id: str, images: bool, args) -> dict:
     every side the same chances), the bound from the least CPU time per episode (a) took."""
     config = env_config(env_id, images, args.image_size)
     seeds = list(range(args.seed, args.seed + (args.episodes if images else args.state_episodes)))
-    rounds: dict[str, list[dict]] = {"sequential": [], "vector": [], "farm": []}
-    for _ in range(args.repeats):
+    rounds: dict[str, list[dict]] = {"sequential": [], "together": [], "vector": [], "farm": []}
+    for _ in range(args.repeats if images else args.state_repeats):
         rounds["sequential"].append(sequential(env_id, config, seeds))
+        rounds["together"].append(sequential_together(env_id, config, seeds, args.workers))
         rounds["vector"].append(vector(env_id, config, seeds, args.workers))
         # render_threads None: the farm's default (cluster.render_threads_per_worker); 1: one llvmpipe
         # thread per worker beside the worker's own.
         rounds["farm"] += [farm(env_id, config, seeds, args.workers, t) for t in ([None, 1] if images else [None])]
-    a, b, best = (max(rounds[k], key=lambda r: r["episodes_per_s"]) for k in ("sequential", "vector", "farm"))
+    a, both, b, best = (max(rounds[k], key=lambda r: r["episodes_per_s"])
+                        for k in ("sequential", "together", "vector", "farm"))
     cores = len(os.sched_getaffinity(0))
     episode_cpu_s = min(r["cpu_s_per_episode"] for r in rounds["sequential"])
     bound = cores / episode_cpu_s
     farm_cpu_ms = best["cpu_ms_per_episode"]["total"]
     return {
-        "sequential": a, "vector": b, "farm": best, "rounds": rounds,
+        "sequential": a, "sequential_together": both, "vector": b, "farm": best, "rounds": rounds,
         "bound_episodes_per_s": bound,
+        # How far this machine scales W independent processes now, and the farm against that.
+        "together_vs_bound": both["episodes_per_s"] / bound,
+        "farm_vs_together": best["episodes_per_s"] / both["episodes_per_s"],
         "vector_vs_sequential": b["episodes_per_s"] / a["episodes_per_s"],
         "farm_vs_vector": best["episodes_per_s"] / b["episodes_per_s"],
         "farm_vs_bound": best["episodes_per_s"] / bound,
@@ -170,6 +199,8 @@ GOALS = [(mode, what, key, at_least) for mode in ("images", "state")
 
 
 def main() -> None:
+    if sys.argv[1:2] == ["--sequential"]:
+        return _sequential_child(sys.argv[2])
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--env", default="metaworld/sawyer/reach-v3")
     parser.add_argument("--episodes", type=int, default=8, help="episodes with images")
@@ -180,7 +211,8 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--modes", nargs="+", default=["images", "state"], choices=["images", "state"])
-    parser.add_argument("--repeats", type=int, default=2, help="interleaved rounds of each side; the best is reported")
+    parser.add_argument("--repeats", type=int, default=2, help="interleaved rounds of each side with images; the best is reported")
+    parser.add_argument("--state-repeats", type=int, default=3, help="the same, state-only (a round takes ~20 s)")
     args = parser.parse_args()
     import cluster
 

@@ -24,7 +24,6 @@ import argparse
 import json
 import os
 import resource
-import subprocess
 import sys
 import tempfile
 import time
@@ -36,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 os.environ.setdefault("FARM_ENV_MODULES", "envs._template.template")
 
 import envs  # noqa: E402
+from benchmarks.timing import run_together, together, wait_for_go  # noqa: E402
 from generators import pipeline  # noqa: E402
 from generators.experts import expert_for, rollout  # noqa: E402
 from generators.recipe import GenerationSettings, plan_envs  # noqa: E402
@@ -64,30 +64,15 @@ def two_bare_loops(env_id: str, config: dict, seeds: range) -> dict:
     runs the two vCPUs on one physical core) give less, and this shows how much less."""
     half = len(seeds) // 2
     parts = [range(seeds.start, seeds.start + half), range(seeds.start + half, seeds.stop)]
-    procs = [subprocess.Popen([sys.executable, __file__, "--bare-loop",
-                               json.dumps({"env": env_id, "config": config, "seeds": [p.start, p.stop]})],
-                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) for p in parts]
-    for proc in procs:  # both set up (imports, env, warm-up episode) before either is timed
-        while proc.stdout.readline().strip() != "ready":
-            pass
-    for proc in procs:
-        proc.stdin.write("go\n")
-        proc.stdin.flush()
-    runs = [json.loads(proc.communicate()[0].strip().splitlines()[-1]) for proc in procs]
-    wall = max(r["wall_s"] for r in runs)
-    cpu = sum(r["cpu_s"] for r in runs)
-    return {"episodes_per_s": len(seeds) / wall, "cpu_s_per_episode": cpu / len(seeds)}
+    runs = run_together([[sys.executable, __file__, "--bare-loop",
+                          json.dumps({"env": env_id, "config": config, "seeds": [p.start, p.stop]})] for p in parts])
+    return together(runs, len(seeds))
 
 
 def _bare_loop_child(spec: str) -> int:
     """`--bare-loop SPEC`: one of two_bare_loops' processes."""
     job = json.loads(spec)
-
-    def ready():
-        print("ready", flush=True)
-        sys.stdin.readline()
-
-    print(json.dumps(bare_loop(job["env"], job["config"], range(*job["seeds"]), ready)), flush=True)
+    print(json.dumps(bare_loop(job["env"], job["config"], range(*job["seeds"]), wait_for_go)), flush=True)
     return 0
 
 
