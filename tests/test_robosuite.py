@@ -126,6 +126,29 @@ def test_nut_assembly_expert_fits_the_nut_on_the_peg(robot):
     assert np.abs(nut[:2] - peg[:2]).max() < 0.01 and nut[2] < peg[2], f"nut at {nut}, peg at {peg}"
 
 
+# ur5e seed 6 failed with the hand upright: its forearm landed on the door panel's top edge and the
+# pads stopped 5 cm above the lever; leaned away from the door, the hand pinches the lever and
+# opens the door. Also checked from the same reset: the fingers close in the sense the hand already
+# has (IIWA's half turn ended 13 degrees short at its last joint's limit) and the hand's top leans
+# away from the door.
+def test_door_expert_leans_clear_of_the_door_and_opens_it():
+    env_id = "robosuite/ur5e/Door"
+    env = envs.make(env_id, render_images=False)
+    expert = expert_for(env_id)
+    env.reset(seed=6)
+    expert.reset(env, 6)
+    rs = env.unwrapped.rs
+    latch = rs.sim.model.joint_name2id(rs.door.joints[1])
+    away = rs.sim.data.site_xpos[rs.door_handle_site_id] - rs.sim.data.xanchor[latch]
+    hand_up = -expert.grasp_rot[:, 2]  # every arm's eef z axis points out of the hand, down at rest
+    closing = expert.grasp_rot @ expert.arm.closing_axis
+    assert np.dot(closing, expert.arm.closing_direction()) > 0
+    assert 0.1 < np.dot(hand_up[:2], away[:2] / np.linalg.norm(away[:2])) < 0.4, f"hand up {hand_up}"
+    _, result = rollout(env, expert, 6, record=False)
+    env.close()
+    assert result.success, f"seed 6: {result.reason} after {result.steps} steps"
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "env_id", [f"robosuite/{arm}/{task}" for task in TARGET_TASKS for arm in ARMS]

@@ -59,6 +59,8 @@ class ArmGeometry:
         axis = rot.T @ (left - right)
         axis[2] = 0.0  # the closing axis lies in the eef's x-y plane (Jaco's is ~1 degree off)
         self.closing_axis = axis / np.linalg.norm(axis)
+        # A parallel gripper has one pad a side; Jaco's thumb faces two finger pads.
+        self.opposed_pads = len(self._pads[0]) == len(self._pads[1])
         self._fingers = [self.sim.model.geom_name2id(n) for side in ("left_finger", "right_finger")
                          for n in geoms[side]]
 
@@ -497,6 +499,10 @@ class DoorExpert(RobosuiteWaypointExpert):
     cylinder), the hand turns with the lever to the latch's end stop and pulls again.
     """
 
+    # 2: two-pad grippers rise before lining up over the lever, hover just above it, close in the
+    # sense nearer the hand's and lean away from the door.
+    version = "2"
+
     turn_step = 0.25  # rad ahead on the lever's arc per step
     pull_step = 0.08  # rad ahead on the door's arc per step
     # Handle turn held while pulling. At 1.0 rad the latch still drags on the frame (a 3 N m pull
@@ -505,6 +511,13 @@ class DoorExpert(RobosuiteWaypointExpert):
     unlocked_at = 1.0
     latch_clear = 1.3
     stuck_steps = 30  # pull steps without the door opening further before turning on
+    hover_margin = 0.015  # m between the fingertips and the lever's top while lining up over it
+    curled_hover = 0.07  # m, pads over the lever for Jaco's curled fingers (version 1's approach)
+    # Two-pad grippers pinch the lever with the hand leaned this far (rad) away from the door, about
+    # the lever's length: upright, UR5e's forearm (6 cm radius, 22 cm above the pads at its wrist)
+    # lands on the panel's top edge or rubs its face and the hand stops 4-5 cm above the lever. The
+    # flat pads still close on the 3 cm lever 11 degrees off square.
+    lean = 0.2
 
     def build_phases(self) -> list[Phase]:
         rs = self.env.rs
@@ -512,11 +525,13 @@ class DoorExpert(RobosuiteWaypointExpert):
         self._handle = rs.door_handle_site_id
         self._hinge = model.joint_name2id(rs.door.joints[0])
         self._latch = model.joint_name2id(rs.door.joints[1])
-        self.grasp_rot = self.arm.top_down_rotation(self.joint_axis(self._latch))
+        self.grasp_rot = self.lever_grasp_rotation()
         self._turn_sign = self.turn_direction()
         self._latch_body = model.jnt_bodyid[self._latch]
         self._lever_grip = None
         self._door_best, self._door_since = -np.inf, 0
+
+        hover = self.hover_height() if self.arm.opposed_pads else self.curled_hover
 
         def at_handle(dz):
             return lambda: self.arm.site_target_for_pads(self.handle_pos() + [0, 0, dz], self.grasp_rot)
@@ -530,8 +545,11 @@ class DoorExpert(RobosuiteWaypointExpert):
 
             return {"target": lambda: pose()[0], "rotation": lambda: pose()[1], "tilt_weight": 1.0}
 
-        return [
-            Phase("approach", at_handle(0.07), OPEN, tol=0.015),
+        # Every arm starts with its hand below the lever: the straight line to above it sweeps the
+        # leading finger into the lever's end, so the pads first go straight up to the hover height.
+        rise = [Phase("rise", self.rise_to(self.handle_pos()[2] + hover), OPEN, tol=0.02, max_steps=30)]
+        return (rise if self.arm.opposed_pads else []) + [
+            Phase("approach", at_handle(hover), OPEN, tol=0.015),
             Phase("descend", at_handle(0.0), OPEN, tol=0.008, max_steps=50),
             Phase("grasp", at_handle(0.0), CLOSE, settle_gripper=True, min_steps=self.close_min_steps,
                   max_steps=90),
@@ -544,6 +562,50 @@ class DoorExpert(RobosuiteWaypointExpert):
             Phase(name="pull-on", gripper=CLOSE, tol=0.0, max_steps=300,
                   **turned(lambda: self.hold_ahead(self.latch_clear), self.pull_step)),
         ]
+
+    def lever_grasp_rotation(self) -> np.ndarray:
+        """Fingers closing across the lever (along the latch axis), leaned away from the door.
+
+        Of the two closing senses, the one nearer the hand's: turning a half turn on the way costs
+        steps and, on IIWA, ends 13 degrees short against its last joint's limit. Jaco's thumb and
+        two fingers are not symmetric; its sense is already the near one at every reset, and it
+        keeps the upright hand (leaned, its fingers catch the lever off-centre).
+        """
+        from scipy.spatial.transform import Rotation
+
+        latch_axis = self.joint_axis(self._latch)
+        if self.arm.opposed_pads and float(np.dot(latch_axis, self.arm.closing_direction())) < 0:
+            latch_axis = -latch_axis
+        rot = self.arm.top_down_rotation(latch_axis)
+        if not self.arm.opposed_pads:
+            return rot
+        # The lever stands 10 cm off the door along the latch axis: that side is away from the door.
+        axis = self.joint_axis(self._latch)
+        away = axis * np.sign(np.dot(self.handle_pos() - self.joint_anchor(self._latch), axis))
+        away[2] = 0.0
+        lean_axis = np.cross([0.0, 0.0, 1.0], away / np.linalg.norm(away))  # tips the hand's top toward `away`
+        return Rotation.from_rotvec(lean_axis * self.lean).as_matrix() @ rot
+
+    def hover_height(self) -> float:
+        """Pad height (m) above the lever's centre at which the fingertips just clear its top."""
+        model = self.env.rs.sim.model
+        lever_half_height = float(model.geom_size[model.geom_name2id(self.env.rs.door.naming_prefix + "handle")][2])
+        return lever_half_height + self.arm.finger_depth_below_pads() + self.hover_margin
+
+    def rise_to(self, pad_z: float) -> Callable[[], np.ndarray]:
+        """Straight up from where the hand starts until the pads are at `pad_z` (world)."""
+        latched: list[np.ndarray] = []
+
+        def target():
+            if not latched:
+                latched.append(self.arm.pos() + [0.0, 0.0, pad_z - self.pad_z()])
+            return latched[0]
+
+        return target
+
+    def pad_z(self) -> float:
+        left, right = self.arm.pad_positions()
+        return float((left[2] + right[2]) / 2)
 
     def door_stuck(self) -> bool:
         """No new opening of the door for `stuck_steps` pull steps."""
