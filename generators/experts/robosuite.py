@@ -583,13 +583,15 @@ class DoorExpert(RobosuiteWaypointExpert):
         axis = self.joint_axis(self._latch)
         away = axis * np.sign(np.dot(self.handle_pos() - self.joint_anchor(self._latch), axis))
         away[2] = 0.0
-        lean_axis = np.cross([0.0, 0.0, 1.0], away / np.linalg.norm(away))  # tips the hand's top toward `away`
+        # About this axis a positive turn tips the hand's top (its +z side) toward `away`.
+        lean_axis = np.cross([0.0, 0.0, 1.0], away / np.linalg.norm(away))
         return Rotation.from_rotvec(lean_axis * self.lean).as_matrix() @ rot
 
     def hover_height(self) -> float:
         """Pad height (m) above the lever's centre at which the fingertips just clear its top."""
         model = self.env.rs.sim.model
-        lever_half_height = float(model.geom_size[model.geom_name2id(self.env.rs.door.naming_prefix + "handle")][2])
+        lever = model.geom_name2id(self.env.rs.door.naming_prefix + "handle")
+        lever_half_height = float(model.geom_size[lever][2])
         return lever_half_height + self.arm.finger_depth_below_pads() + self.hover_margin
 
     def rise_to(self, pad_z: float) -> Callable[[], np.ndarray]:
