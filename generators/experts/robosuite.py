@@ -595,7 +595,7 @@ class DoorExpert(RobosuiteWaypointExpert):
         return lever_half_height + self.arm.finger_depth_below_pads() + self.hover_margin
 
     def rise_to(self, pad_z: float) -> Callable[[], np.ndarray]:
-        """Straight up from where the hand starts until the pads are at `pad_z` (world)."""
+        """Straight up (or down) from where the hand is when the phase starts, to pads at `pad_z` (world)."""
         latched: list[np.ndarray] = []
 
         def target():
@@ -606,6 +606,7 @@ class DoorExpert(RobosuiteWaypointExpert):
         return target
 
     def pad_z(self) -> float:
+        """Height (world z) of the finger-pad centre, now."""
         left, right = self.arm.pad_positions()
         return float((left[2] + right[2]) / 2)
 
