@@ -9,6 +9,7 @@ until the replacement answers, so none is spent on a server that is not there.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -58,8 +59,7 @@ class PolicyServers:
 
         from evaluation.policy_server import policy_server_actor
 
-        gpus = float(ray.cluster_resources().get("GPU", 0.0))
-        share = min(1.0, gpus / len(self._files)) if gpus else 0.0  # several checkpoints share one GPU
+        share = gpu_share(ray.cluster_resources().get("GPU", 0.0), len(self._files))
         return policy_server_actor(self._files[name], num_gpus=share, device="cuda" if share else "cpu",
                                    max_wait_s=self.batch_wait_s)
 
@@ -128,3 +128,18 @@ class PolicyServers:
 
     def actors(self) -> list[Any]:
         return [s.actor for s in self._servers.values()]
+
+
+def gpu_share(gpus: float, servers: int) -> float:
+    """The GPU fraction each of `servers` policy servers asks Ray for on a cluster of `gpus` GPUs
+    (0 without a whole GPU: the servers then run on CPU).
+
+    A fractional request must fit within one GPU, so the servers are spread evenly over the GPUs,
+    ceil(servers / GPUs) to a GPU: 3 servers on 2 GPUs ask for 0.5 each (two share one GPU, one has
+    the other to itself); 2/3 each would leave the third nowhere to go, and it would never start.
+    """
+    whole = int(gpus)
+    if whole < 1 or servers < 1:
+        return 0.0
+    return 1.0 / math.ceil(servers / whole)
+

@@ -120,3 +120,34 @@ def test_a_frozen_policy_server_is_killed_after_the_step_timeout_and_replaced(ra
     while pid in _policy_server_pids() and time.monotonic() < deadline:
         time.sleep(0.2)
     assert pid not in _policy_server_pids(), "the frozen policy server was left behind"
+
+
+GPU_PLACEMENT = """
+import ray
+from evaluation.servers import gpu_share
+ray.init(address="local", num_cpus=1, num_gpus=2, include_dashboard=False, log_to_driver=False)
+
+@ray.remote
+class Server:
+    def gpus(self):
+        return ray.get_runtime_context().get_accelerator_ids()["GPU"]
+
+share = gpu_share(2, 3)
+servers = [Server.options(num_cpus=0, num_gpus=share).remote() for _ in range(3)]
+print(share, sorted(g for s in ray.get([s.gpus.remote() for s in servers], timeout=60) for g in s))
+"""
+
+
+def test_policy_servers_share_the_gpus_so_that_every_one_is_placed():
+    # Ray's own scheduler on a local cluster that declares 2 GPUs (only the resource accounting runs:
+    # no GPU is needed). A fraction must fit in one GPU: 2/3 each would leave the third server pending.
+    import subprocess
+    import sys
+
+    from evaluation.servers import gpu_share
+
+    assert [gpu_share(0, 2), gpu_share(0.5, 1), gpu_share(1, 2), gpu_share(4, 2)] == [0.0, 0.0, 0.5, 1.0]
+    run = subprocess.run([sys.executable, "-c", GPU_PLACEMENT], capture_output=True, text=True, timeout=180,
+                         cwd=Path(__file__).resolve().parent.parent)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.strip().splitlines()[-1] == "0.5 ['0', '0', '1']"  # two share GPU 0, one has GPU 1
