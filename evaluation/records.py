@@ -40,11 +40,14 @@ class EpisodeRecord:
     length: int
     wall_time_s: float
     worker: str
-    retries: int = 0
-    retry_reasons: list[str] = field(default_factory=list)
+    retries: int = 0  # re-runs counted against --retries (the simulator or policy server failed it)
+    retry_reasons: list[str] = field(default_factory=list)  # every re-run's reason, those below too
     video: str | None = None
     error: str | None = None
     finished_at: float = field(default_factory=time.time)
+    # Re-runs alone, not counted in `retries`: a worker died in a call this episode shared with others,
+    # and which of them caused it is not known.
+    batch_reruns: int = 0
 
     def __post_init__(self) -> None:
         if self.status not in STATUSES:

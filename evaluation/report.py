@@ -53,6 +53,15 @@ class Report:
     means: list[RateRow]
     comparisons: list[Comparison]
     errors: list[EpisodeRecord]
+    batch_reruns: int = 0  # episodes re-run alone because a worker died in a call they shared
+
+    def batch_rerun_note(self) -> str:
+        """One sentence on the uncharged re-runs ("" when there were none)."""
+        if not self.batch_reruns:
+            return ""
+        return (f"{self.batch_reruns} episode(s) ran again alone, uncharged, because a worker died in a call "
+                "they shared with other episodes (which of them caused it is not known); see `batch_reruns` "
+                "and `retry_reasons` in records.jsonl.")
 
 
 def build_report(records: list[EpisodeRecord]) -> Report:
@@ -70,7 +79,8 @@ def build_report(records: list[EpisodeRecord]) -> Report:
             means.append(_mean_row(p, f"suite:{suite}", [row for row in mine if suite_of(row.scope) == suite]))
         means.append(_mean_row(p, "overall", mine))
     errors = [r for r in records if r.status != OK or r.retries]
-    return Report(rows=rows, means=means, comparisons=_comparisons(policies, records), errors=errors)
+    return Report(rows=rows, means=means, comparisons=_comparisons(policies, records), errors=errors,
+                  batch_reruns=sum(r.batch_reruns > 0 for r in records))
 
 
 def _env_row(policy: str, env: str, records: list[EpisodeRecord]) -> RateRow:
@@ -165,6 +175,8 @@ def render_markdown(report: Report) -> str:
         for e in report.errors:
             why = (e.error or "; ".join(e.retry_reasons)).replace("|", "/").replace("\n", " ")
             lines.append(f"| {e.policy} | {e.env} | {e.seed} | {e.status} | {e.retries} | {why[:200]} |")
+    if report.batch_reruns:
+        lines += ["", report.batch_rerun_note()]
     return "\n".join(lines) + "\n"
 
 

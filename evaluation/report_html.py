@@ -74,15 +74,16 @@ def _comparison_table(report: Report) -> str:
 
 
 def _errors_table(report: Report) -> str:
+    note = f"<p>{html.escape(report.batch_rerun_note())}</p>" if report.batch_reruns else ""
     if not report.errors:
-        return ""
+        return note
     out = ["<h2>Errors and retries</h2><table><tr><th>policy</th><th>env</th><th>seed</th><th>status</th>"
            "<th>retries</th><th>error</th></tr>"]
     for e in report.errors:
         why = e.error or "; ".join(e.retry_reasons)
         out.append("<tr class='err'>" + "".join(f"<td>{html.escape(str(x))}</td>" for x in
                    (e.policy, e.env, e.seed, e.status, e.retries, why[:300])) + "</tr>")
-    return "\n".join(out) + "</table>"
+    return "\n".join(out) + "</table>" + note
 
 
 def render_html(report: Report, render_markdown=None) -> str:

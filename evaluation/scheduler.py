@@ -262,6 +262,12 @@ class _Run:
         """The worker died running `tasks`. The episode that was running (`culprit`: known when the
         worker was killed for a hang, or when the call had one episode) is charged a retry; the
         others of a batch are re-run uncharged, alone."""
+        if culprit is not None and all(task.key != culprit for task in tasks):
+            # Killed for a step that ran over the timeout and then finished: not these episodes' fault.
+            for task in reversed(tasks):
+                queue.appendleft(task.retried(f"re-run: {reason} (seed {culprit.seed}, already finished)",
+                                              charged=False))
+            return
         if culprit is None and len(tasks) == 1:
             culprit = tasks[0].key
         for task in reversed(tasks):  # appendleft in reverse: they run again in their order
@@ -290,7 +296,7 @@ class _Run:
         self._write(EpisodeRecord(
             policy=task.policy, env=task.env, seed=task.seed, episode=task.episode, status=status,
             success=None, episode_return=0.0, length=0, wall_time_s=0.0, worker=worker,
-            retries=task.retries, retry_reasons=list(final.retry_reasons),
+            retries=task.charged_retries, batch_reruns=task.free_retries, retry_reasons=list(final.retry_reasons),
             error=f"gave up after {task.retries + 1} attempts; last: {reason}",
         ))
 
@@ -299,8 +305,8 @@ class _Run:
         self._write(EpisodeRecord(
             policy=task.policy, env=task.env, seed=task.seed, episode=task.episode, status=outcome.status,
             success=outcome.success, episode_return=outcome.episode_return, length=outcome.length,
-            wall_time_s=outcome.wall_time_s, worker=outcome.worker, retries=task.retries,
-            retry_reasons=list(task.retry_reasons), video=video, error=outcome.error,
+            wall_time_s=outcome.wall_time_s, worker=outcome.worker, retries=task.charged_retries,
+            batch_reruns=task.free_retries, retry_reasons=list(task.retry_reasons), video=video, error=outcome.error,
         ))
 
     def _write(self, record: EpisodeRecord) -> None:
@@ -373,7 +379,9 @@ class _Run:
         reason = f"{beat['phase']} hung for more than {limit:g}s (step timeout)"
         _, tasks, generations = self.busy.get(next(iter(self.in_flight[worker]), None), (None, [], []))
         hung = next((i for i, task in enumerate(tasks) if task.key == beat["doing"]), None)
-        if beat["phase"] == "policy" and hung is not None and generations[hung] >= 0:
+        if hung is None:
+            return  # that episode has finished since the beat was answered; the next beat tells
+        if beat["phase"] == "policy" and generations[hung] >= 0:
             # A checkpoint's action that does not come: the server is stuck, not the simulator.
             self.servers.kill(tasks[hung].policy, generations[hung], f"no action within the step timeout ({limit:g}s)")
         else:

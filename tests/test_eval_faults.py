@@ -97,12 +97,18 @@ def test_a_crash_in_a_batch_reruns_its_episodes_alone_and_charges_only_the_crash
     crasher = by_seed.pop(5)
     # One uncharged re-run (the batch's death: which episode caused it was not known), then alone:
     # one charged retry (--retries 1), then the error.
-    assert crasher.status == SIM_ERROR and crasher.retries == 2 and "re-run alone" in crasher.retry_reasons[0]
-    assert "gave up after 3 attempts" in crasher.error
+    assert crasher.status == SIM_ERROR and (crasher.retries, crasher.batch_reruns) == (1, 1)
+    assert "re-run alone" in crasher.retry_reasons[0] and "gave up after 3 attempts" in crasher.error
     assert all(r.status == OK and r.success for r in by_seed.values())
-    rerun = [r for r in by_seed.values() if r.retries]
-    assert rerun and all(r.retries == 1 and "re-run alone" in r.retry_reasons[0] for r in rerun)
+    rerun = [r for r in by_seed.values() if r.batch_reruns]
+    assert rerun and all(r.retries == 0 and r.batch_reruns == 1 and "re-run alone" in r.retry_reasons[0]
+                         for r in rerun)
     assert len((Path(cfg.out) / "records.jsonl").read_text().splitlines()) == 12
+    from evaluation.report import build_report, render_markdown
+
+    report = build_report(summary.records)
+    assert [e.seed for e in report.errors] == [5]  # the healthy batch-mates are not listed as errors
+    assert f"{len(rerun) + 1} episode(s) ran again alone, uncharged" in render_markdown(report)
 
 
 def test_a_hang_in_a_batch_is_charged_to_the_episode_that_hung(ray_local, tmp_path):
@@ -110,9 +116,9 @@ def test_a_hang_in_a_batch_is_charged_to_the_episode_that_hung(ray_local, tmp_pa
     summary = evaluate(cfg)
     by_seed = {r.seed: r for r in summary.records}
     assert summary.calls < summary.ran and all(r.status == OK and r.success for r in by_seed.values())
-    assert by_seed[5].retries == 1 and "step hung" in by_seed[5].retry_reasons[0]
-    batch_mates = [r for s, r in by_seed.items() if r.retries and s != 5]
-    assert batch_mates and all(r.retries == 1 and "(seed 5 was running)" in r.retry_reasons[0] for r in batch_mates)
+    assert (by_seed[5].retries, by_seed[5].batch_reruns) == (1, 0) and "step hung" in by_seed[5].retry_reasons[0]
+    batch_mates = [r for s, r in by_seed.items() if r.batch_reruns]
+    assert batch_mates and all(r.retries == 0 and "(seed 5 was running)" in r.retry_reasons[0] for r in batch_mates)
 
 
 def test_hanging_step_is_killed_after_the_step_timeout_and_retried(ray_local, tmp_path):
