@@ -289,15 +289,15 @@ class _Run:
 
     def _requeue_or_fail(self, task: EpisodeTask, queue: deque, reason: str, worker: str,
                          status: str = SIM_ERROR) -> None:
-        if task.charged_retries < self.config.retries:
+        if task.retries < self.config.retries:
             queue.appendleft(task.retried(reason))
             return
         final = task.retried(reason)
         self._write(EpisodeRecord(
             policy=task.policy, env=task.env, seed=task.seed, episode=task.episode, status=status,
             success=None, episode_return=0.0, length=0, wall_time_s=0.0, worker=worker,
-            retries=task.charged_retries, batch_reruns=task.free_retries, retry_reasons=list(final.retry_reasons),
-            error=f"gave up after {task.retries + 1} attempts; last: {reason}",
+            retries=task.retries, batch_reruns=task.batch_reruns, retry_reasons=list(final.retry_reasons),
+            error=f"gave up after {task.attempts} attempts; last: {reason}",
         ))
 
     def _record(self, task: EpisodeTask, outcome: EpisodeOutcome) -> None:
@@ -305,8 +305,8 @@ class _Run:
         self._write(EpisodeRecord(
             policy=task.policy, env=task.env, seed=task.seed, episode=task.episode, status=outcome.status,
             success=outcome.success, episode_return=outcome.episode_return, length=outcome.length,
-            wall_time_s=outcome.wall_time_s, worker=outcome.worker, retries=task.charged_retries,
-            batch_reruns=task.free_retries, retry_reasons=list(task.retry_reasons), video=video, error=outcome.error,
+            wall_time_s=outcome.wall_time_s, worker=outcome.worker, retries=task.retries,
+            batch_reruns=task.batch_reruns, retry_reasons=list(task.retry_reasons), video=video, error=outcome.error,
         ))
 
     def _write(self, record: EpisodeRecord) -> None:

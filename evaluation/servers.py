@@ -142,4 +142,3 @@ def gpu_share(gpus: float, servers: int) -> float:
     if whole < 1 or servers < 1:
         return 0.0
     return 1.0 / math.ceil(servers / whole)
-

@@ -16,26 +16,26 @@ class EpisodeTask:
     seed: int
     env_config: dict[str, Any] = field(hash=False, compare=False)  # envs.make overrides
     video: bool = False
-    retries: int = 0  # times it was re-run
-    retry_reasons: tuple[str, ...] = ()
+    retries: int = 0  # re-runs counted against --retries (as EpisodeRecord.retries)
+    retry_reasons: tuple[str, ...] = ()  # every re-run's reason, those below too
     # Re-runs not counted against --retries: the worker died running a batch of several episodes,
     # so which of them caused it is not known. Such an episode runs alone from then on (`solo`).
-    free_retries: int = 0
+    batch_reruns: int = 0
 
     @property
     def solo(self) -> bool:
         """Runs in a call of its own (a video's episode, or one re-run after its batch's worker died)."""
-        return self.video or self.free_retries > 0
+        return self.video or self.batch_reruns > 0
 
     @property
-    def charged_retries(self) -> int:
-        """Re-runs counted against --retries."""
-        return self.retries - self.free_retries
+    def attempts(self) -> int:
+        """Runs so far, this one included."""
+        return 1 + self.retries + self.batch_reruns
 
     @property
     def key(self) -> EpisodeKey:
         return EpisodeKey(self.policy, self.env, self.seed)
 
     def retried(self, reason: str, charged: bool = True) -> "EpisodeTask":
-        return replace(self, retries=self.retries + 1, retry_reasons=self.retry_reasons + (reason,),
-                       free_retries=self.free_retries + (not charged))
+        return replace(self, retries=self.retries + int(charged), batch_reruns=self.batch_reruns + int(not charged),
+                       retry_reasons=self.retry_reasons + (reason,))
