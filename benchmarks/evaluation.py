@@ -15,9 +15,9 @@ time per episode (driver + simulator worker processes, over the scheduling loop)
 on a shared machine that ratio, unlike episodes/s, does not depend on what else runs.
 Each runs with one camera rendered every step ("images") and without ("state"). The policy is the
 env's scripted expert, computed beside the env (it reads privileged state) and, for (b), handed to
-the main process in `info`, which batches the actions. Each side runs `--repeats` interleaved rounds and
-the best is reported (`--repeats` with images, `--state-repeats` without). Prints one JSON document, with the issue's goals met or missed under `goals`
-(also on stderr).
+the main process in `info`, which batches the actions. Each side runs interleaved rounds (`--repeats`
+with images, `--state-repeats` without) and the best is reported. Prints one JSON document, with the
+issue's goals met or missed under `goals` (also on stderr).
 """
 from __future__ import annotations
 
@@ -152,7 +152,8 @@ def farm(env_id: str, config: dict, seeds: list[int], workers: int, render_threa
     window = max(r.finished_at for r in records) - first_start
     cpu = {k: 1000 * v / len(records) for k, v in summary.cpu_s.items()}
     return {"episodes_per_s": len(records) / window, "success_rate": sum(bool(r.success) for r in records) / len(records),
-            "render_threads": render_threads, "cpu_ms_per_episode": {**cpu, "total": sum(cpu.values())},
+            "render_threads": render_threads,
+            "cpu_ms_per_episode": {**cpu, "total": sum(cpu.values())},
             "episodes_per_call": summary.ran / max(summary.calls, 1)}
 
 
@@ -211,8 +212,10 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--modes", nargs="+", default=["images", "state"], choices=["images", "state"])
-    parser.add_argument("--repeats", type=int, default=2, help="interleaved rounds of each side with images; the best is reported")
-    parser.add_argument("--state-repeats", type=int, default=3, help="the same, state-only (a round takes ~20 s)")
+    parser.add_argument("--repeats", type=int, default=2,
+                        help="interleaved rounds of each side with images; the best is reported")
+    parser.add_argument("--state-repeats", type=int, default=3,
+                        help="the same, state-only (a round takes ~20 s)")
     args = parser.parse_args()
     import cluster
 

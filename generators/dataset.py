@@ -182,8 +182,8 @@ def _write_demo(data: h5py.Group, k: int, ep: Episode) -> None:
 
 # An episode's groups, attributes and small datasets through h5py's low-level API, with the
 # property lists h5py's high-level calls use (no timestamps, intermediate groups, ASCII names): the
-# file is byte-for-byte what `create_group`/`attrs[...]`/`create_dataset` write
-# (tests/test_dataset_writer.py checks), at a third of the cost, which the driver pays for every episode of a fast env.
+# file is byte-for-byte what `create_group`/`attrs[...]`/`create_dataset` write (tests/test_dataset_writer.py
+# checks), at a third of the cost, which the driver pays for every episode of a fast env.
 def _property_lists():
     lcpl = h5py.h5p.create(h5py.h5p.LINK_CREATE)
     lcpl.set_create_intermediate_group(True)
