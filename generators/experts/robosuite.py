@@ -55,7 +55,7 @@ class ArmGeometry:
         ]
         rot = self.rot()
         left, right = self.pad_positions()
-        self.pad_offset = rot.T @ ((left + right) / 2 - self.pos())  # pad centre in the eef frame
+        self.pad_offset = rot.T @ (self.pad_centre() - self.pos())  # pad centre in the eef frame
         axis = rot.T @ (left - right)
         axis[2] = 0.0  # the closing axis lies in the eef's x-y plane (Jaco's is ~1 degree off)
         self.closing_axis = axis / np.linalg.norm(axis)
@@ -73,6 +73,11 @@ class ArmGeometry:
     def pad_positions(self) -> tuple[np.ndarray, np.ndarray]:
         return tuple(np.mean([self.sim.data.geom_xpos[g] for g in ids], axis=0) for ids in self._pads)
 
+    def pad_centre(self) -> np.ndarray:
+        """World position of the point midway between the finger pads, now."""
+        left, right = self.pad_positions()
+        return (left + right) / 2
+
     def finger_depth_below_pads(self) -> float:
         """How far (m) the fingers' lowest collision point hangs below the pad centre, now.
 
@@ -85,8 +90,7 @@ class ArmGeometry:
             rot = data.geom_xmat[g].reshape(3, 3)
             centre = data.geom_xpos[g] + rot @ model.geom_aabb[g, :3]
             lowest = min(lowest, centre[2] - np.abs(rot[2]) @ model.geom_aabb[g, 3:])
-        left, right = self.pad_positions()
-        return float((left[2] + right[2]) / 2 - lowest)
+        return float(self.pad_centre()[2] - lowest)
 
     def closing_direction(self) -> np.ndarray:
         """The world direction the fingers close along, now."""
@@ -227,13 +231,15 @@ class RobosuiteWaypointExpert(ExpertPolicy):
         return self._still >= 3
 
     # ---- shared phase builders -----------------------------------------------------------------
-    def hold(self, dz: float = 0.0) -> Callable[[], np.ndarray]:
-        """A target fixed where the eef is when the phase starts (raised by `dz`)."""
+    def hold(self, dz: float = 0.0, pad_z: float | None = None) -> Callable[[], np.ndarray]:
+        """A target fixed where the eef is when the phase starts, raised by `dz`, or straight up (or
+        down) to where the pads' centre is at world height `pad_z`."""
         latched: list[np.ndarray] = []
 
         def target():
             if not latched:
-                latched.append(self.arm.pos() + [0.0, 0.0, dz])
+                rise = dz if pad_z is None else pad_z - self.arm.pad_centre()[2]
+                latched.append(self.arm.pos() + [0.0, 0.0, rise])
             return latched[0]
 
         return target
@@ -547,7 +553,7 @@ class DoorExpert(RobosuiteWaypointExpert):
 
         # Every arm starts with its hand below the lever: the straight line to above it sweeps the
         # leading finger into the lever's end, so the pads first go straight up to the hover height.
-        rise = [Phase("rise", self.rise_to(self.handle_pos()[2] + hover), OPEN, tol=0.02, max_steps=30)]
+        rise = [Phase("rise", self.hold(pad_z=self.handle_pos()[2] + hover), OPEN, tol=0.02, max_steps=30)]
         return (rise if self.arm.opposed_pads else []) + [
             Phase("approach", at_handle(hover), OPEN, tol=0.015),
             Phase("descend", at_handle(0.0), OPEN, tol=0.008, max_steps=50),
@@ -593,22 +599,6 @@ class DoorExpert(RobosuiteWaypointExpert):
         lever = model.geom_name2id(self.env.rs.door.naming_prefix + "handle")
         lever_half_height = float(model.geom_size[lever][2])
         return lever_half_height + self.arm.finger_depth_below_pads() + self.hover_margin
-
-    def rise_to(self, pad_z: float) -> Callable[[], np.ndarray]:
-        """Straight up (or down) from where the hand is when the phase starts, to pads at `pad_z` (world)."""
-        latched: list[np.ndarray] = []
-
-        def target():
-            if not latched:
-                latched.append(self.arm.pos() + [0.0, 0.0, pad_z - self.pad_z()])
-            return latched[0]
-
-        return target
-
-    def pad_z(self) -> float:
-        """Height (world z) of the finger-pad centre, now."""
-        left, right = self.arm.pad_positions()
-        return float((left[2] + right[2]) / 2)
 
     def door_stuck(self) -> bool:
         """No new opening of the door for `stuck_steps` pull steps."""
