@@ -29,6 +29,14 @@ ACTOR_DEFAULTS: dict[str, Any] = {
     "max_task_retries": 0,
 }
 
+# Ray settings of the embedded local instance (a cluster's are its own, set by `ray start --head
+# --system-config ...`). Results up to 8 MiB come back inline in the call's reply instead of through
+# the shared-memory object store: a batch of state-only episodes is 0.2-2 MB, above Ray's 100 KB
+# default, and putting it through the store costs the raylet and the worker a few ms of CPU per
+# call. In an A/B of 12 runs each (2 workers, reach-v3, 2-core machine) the CPU the workers and
+# Ray's processes spent outside the episodes fell from 5.3% to 3.9% of the episodes' own (medians).
+LOCAL_SYSTEM_CONFIG: dict[str, Any] = {"max_direct_call_object_size": 8 * 2**20}
+
 _started_here = False
 
 
@@ -76,6 +84,7 @@ def connect(address: str | None = None, num_cpus: int | None = None, **init_kwar
         kwargs["address"] = "local"
         # The embedded instance serves this machine only: keep its traffic on loopback.
         kwargs["_node_ip_address"] = "127.0.0.1"
+        kwargs["_system_config"] = {**LOCAL_SYSTEM_CONFIG, **init_kwargs.pop("_system_config", {})}
         _started_here = True
     kwargs.update(init_kwargs)
     try:
@@ -112,7 +121,15 @@ def shutdown() -> None:
     global _started_here
     if ray.is_initialized():
         ray.shutdown()
-    _started_here = False
+    # Ray settings of the embedded local instance (a cluster's are its own, set by `ray start --head
+# --system-config ...`). Results up to 8 MiB come back inline in the call's reply instead of through
+# the shared-memory object store: a batch of state-only episodes is 0.2-2 MB, above Ray's 100 KB
+# default, and putting it through the store costs the raylet and the worker a few ms of CPU per
+# call. In an A/B of 12 runs each (2 workers, reach-v3, 2-core machine) the CPU the workers and
+# Ray's processes spent outside the episodes fell from 5.3% to 3.9% of the episodes' own (medians).
+LOCAL_SYSTEM_CONFIG: dict[str, Any] = {"max_direct_call_object_size": 8 * 2**20}
+
+_started_here = False
 
 
 def actor_options(**overrides: Any) -> dict[str, Any]:

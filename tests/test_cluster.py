@@ -70,3 +70,19 @@ def test_connect_to_another_cluster_while_connected_names_both(ray_local):
         address = "127.0.0.1:%d" % other.getsockname()[1]
         with pytest.raises(RuntimeError, match="already connected.*cluster.shutdown"):
             cluster.connect(address=address)
+
+
+def test_a_local_ray_returns_megabyte_results_inline(ray_local):
+    """A batch of state-only episodes (~2 MB) comes back in the call's reply, not through the object
+    store (cluster.LOCAL_SYSTEM_CONFIG); a result over the limit still goes through the store."""
+    import numpy as np
+
+    @ray_local.remote(num_cpus=0)
+    def result(nbytes):
+        return np.ones(nbytes, np.uint8)
+
+    small, big = result.remote(2 * 2**20), result.remote(cluster.LOCAL_SYSTEM_CONFIG["max_direct_call_object_size"] + 1)
+    assert int(ray_local.get(small).sum()) == 2 * 2**20 and ray_local.get(big).size > 8 * 2**20
+    where = ray_local.experimental.get_object_locations([small, big])
+    assert where[small]["node_ids"] == [], "a 2 MB result went through the object store"
+    assert len(where[big]["node_ids"]) == 1
