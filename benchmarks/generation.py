@@ -1,11 +1,12 @@
 """Generation throughput: `farm generate` on 1 and 2 Ray workers against a bare single-process loop.
 
     .venv/bin/python benchmarks/generation.py [--env metaworld/sawyer/reach-v3] [--episodes 200]
-        [--image-episodes 10] [--image-size 64] [--scale-env template/planar2/reach] [--json FILE]
+        [--image-episodes 10] [--image-size 64] [--state-repeats 5] [--repeats 2]
+        [--scale-env template/planar2/reach] [--json FILE]
 
 Prints one JSON object, every number measured in this run on this machine:
-- `state_only` and `images` (best of --repeats interleaved rounds): episodes/s of the bare loop
-  (envs.make + expert + rollout, one process, same seeds), of two bare loops at once in two
+- `state_only` and `images` (best of --state-repeats / --repeats interleaved rounds): episodes/s
+  of the bare loop (envs.make + expert + rollout, one process, same seeds), of two bare loops at once in two
   processes (half the seeds each: how far this machine scales two processes), of the farm with 1
   and 2 workers (warm workers: actor start-up and env creation are excluded from both sides, HDF5
   writing is included on the farm's), their ratios, and the physical bound = cores / CPU seconds
@@ -128,25 +129,26 @@ def _settings(config: dict, episodes: int, seed: int = 0) -> GenerationSettings:
 
 def compare(env_id: str, episodes: int, config: dict, tmp: Path, repeats: int) -> dict:
     """Bare loop vs farm on 1 and 2 workers for one config; the best of `repeats` rounds of each,
-    interleaved, so that load from other processes on the machine disturbs every side alike."""
-    pools = {w: WorkerPool(w) for w in (1, 2)}
+    interleaved, so that load from other processes on the machine disturbs every side alike. Each
+    farm run has its own pool, started and warmed before the clock starts and closed after it: only
+    the measured run's workers are alive, as in `farm generate`."""
     best: dict[str, dict] = {}
-    try:
-        render_threads = {w: ray_get_all(pool, "render_threads") for w, pool in pools.items()}
-        for w, pool in pools.items():
-            warm(pool, env_id, config, tmp / f"w{w}")
-        for r in range(repeats):
-            runs = {"bare_loop": bare_loop(env_id, config, range(episodes)),
-                    "two_bare_loops": two_bare_loops(env_id, config, range(episodes))}
-            for w, pool in pools.items():
+    render_threads: dict[int, list] = {}
+    for r in range(repeats):
+        runs = {"bare_loop": bare_loop(env_id, config, range(episodes)),
+                "two_bare_loops": two_bare_loops(env_id, config, range(episodes))}
+        for w in (1, 2):
+            pool = WorkerPool(w)
+            try:
+                render_threads[w] = ray_get_all(pool, "render_threads")
+                warm(pool, env_id, config, tmp / f"w{w}-{r}")
                 plans = plan_envs([env_id], _settings(config, episodes))
                 runs[f"farm_{w}_workers"] = farm_run(plans, pool, tmp / f"farm{w}-{r}")
-            for key, run in runs.items():
-                if key not in best or run["episodes_per_s"] > best[key]["episodes_per_s"]:
-                    best[key] = run
-    finally:
-        for pool in pools.values():
-            pool.close()
+            finally:
+                pool.close()
+        for key, run in runs.items():
+            if key not in best or run["episodes_per_s"] > best[key]["episodes_per_s"]:
+                best[key] = run
     bare = best["bare_loop"]
     result = {**best, "repeats": repeats, "render_threads_per_worker": render_threads}
     cores = os.cpu_count() or 1
@@ -256,7 +258,10 @@ def main() -> int:
     parser.add_argument("--image-episodes", type=int, default=10, help="episodes with images per measurement")
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--scale-env", default="template/planar2/reach", help="fast env for the 100 vs 2,000 run")
-    parser.add_argument("--repeats", type=int, default=2, help="rounds per measurement; the best is reported")
+    parser.add_argument("--repeats", type=int, default=2, help="rounds with images; the best is reported")
+    # A state-only round takes ~25 s. This machine's speed drifts by 10-40% within a minute, and
+    # the best of 5 rounds is near each side's quiet-moment figure more often than the best of 2.
+    parser.add_argument("--state-repeats", type=int, default=5, help="state-only rounds; the best is reported")
     parser.add_argument("--skip-scale", action="store_true")
     parser.add_argument("--skip-images", action="store_true")
     parser.add_argument("--json", type=Path, help="also write the JSON here")
@@ -265,16 +270,14 @@ def main() -> int:
     import cluster
 
     spec = envs.spec(args.env)
-    # One CPU more than the machine has: the 1- and 2-worker pools live side by side (each warmed once)
-    # but only one of them runs at a time.
-    cluster.connect(num_cpus=(os.cpu_count() or 1) + 1)
+    cluster.connect(num_cpus=os.cpu_count() or 1)
     report = {"env": args.env, "episodes": args.episodes, "image_episodes": args.image_episodes,
               "machine": {"cores": os.cpu_count(),
               "load_avg_at_start": os.getloadavg(), "sched_autogroup": _autogroup()}}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         state_cfg = envs.resolve_config(spec, {"render_images": False})
-        report["state_only"] = compare(args.env, args.episodes, state_cfg, tmp / "state", args.repeats)
+        report["state_only"] = compare(args.env, args.episodes, state_cfg, tmp / "state", args.state_repeats)
         image_cfg = envs.resolve_config(spec, {"image_size": args.image_size})
         if not args.skip_images:
             cameras = image_cfg["cameras"] or list(spec.embodiment.cameras)
