@@ -21,8 +21,9 @@ RUNTIME_ENV_VARS: dict[str, str] = {
     "PYTHONWARNINGS": "ignore::DeprecationWarning",
 }
 
-# Simulator actors: restart a dead one (its in-flight episode is re-run by the driver with the same
-# seed, so Ray must not retry tasks on its own and duplicate work).
+# Simulator actors: Ray restarts a dead one (its in-flight episode is re-run by the driver with the
+# same seed, so Ray must not retry tasks on its own and duplicate work). Generation's WorkerPool
+# replaces dead workers itself and sets max_restarts=0.
 ACTOR_DEFAULTS: dict[str, Any] = {
     "num_cpus": 1,
     "max_restarts": -1,

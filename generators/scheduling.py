@@ -141,7 +141,10 @@ class WorkerPool:
 
         if size < 1:
             raise ValueError(f"--workers must be >= 1, got {size}")
-        options = cluster.actor_options(**actor_overrides)
+        # max_restarts=0: the pool replaces a dead worker itself (`replace`), so Ray must not also
+        # restart it: that would start a process only to kill it, and a call to an actor that Ray is
+        # restarting fails as "unavailable" once more, which would count as a second death.
+        options = cluster.actor_options(**{"max_restarts": 0, **actor_overrides})
         cpus = ray.cluster_resources().get("CPU", 0)
         if size * options["num_cpus"] > cpus:
             # Ray would queue the extra actors forever instead of failing.
