@@ -13,7 +13,8 @@ Prints one JSON object, every number measured in this run on this machine:
   per episode of the bare loop (physics + render + expert); CPU seconds per episode of every side
   and their ratio (`cpu_efficiency_*`), which, unlike wall-clock ratios, do not depend on other
   load on the machine; on the farm's side split into driver, workers and Ray's own processes
-  (raylet, GCS, agents: not in `cpu_s_per_episode`); the llvmpipe threads of each pool's workers.
+  (raylet, GCS, agents: not in `cpu_s_per_episode`); the llvmpipe threads of each pool's workers;
+  every round's episodes/s per side (`rounds_episodes_per_s`), which show how much the machine drifted.
 - `scale`: the farm on 100 and on 2,000 episodes of a fast env: seconds and CPU per episode and the
   driver's resident memory after each, to show they stay flat.
 - `goals`: each throughput goal with its measured value and whether it was met (also on stderr),
@@ -133,6 +134,7 @@ def compare(env_id: str, episodes: int, config: dict, tmp: Path, repeats: int) -
     farm run has its own pool, started and warmed before the clock starts and closed after it: only
     the measured run's workers are alive, as in `farm generate`."""
     best: dict[str, dict] = {}
+    rounds: dict[str, list[float]] = {}  # every round's episodes/s per side: how much the machine drifted
     render_threads: dict[int, list] = {}
     for r in range(repeats):
         runs = {"bare_loop": bare_loop(env_id, config, range(episodes)),
@@ -147,10 +149,12 @@ def compare(env_id: str, episodes: int, config: dict, tmp: Path, repeats: int) -
             finally:
                 pool.close()
         for key, run in runs.items():
+            rounds.setdefault(key, []).append(round(run["episodes_per_s"], 3))
             if key not in best or run["episodes_per_s"] > best[key]["episodes_per_s"]:
                 best[key] = run
     bare = best["bare_loop"]
-    result = {**best, "repeats": repeats, "render_threads_per_worker": render_threads}
+    result = {**best, "repeats": repeats, "rounds_episodes_per_s": rounds,
+              "render_threads_per_worker": render_threads}
     cores = os.cpu_count() or 1
     bound = cores / bare["cpu_s_per_episode"]
     result["bound_episodes_per_s"] = bound
@@ -261,7 +265,7 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=2, help="rounds with images; the best is reported")
     # A state-only round takes ~25 s. This machine's speed drifts by 10-40% within a minute, and
     # the best of 5 rounds is near each side's quiet-moment figure more often than the best of 2.
-    parser.add_argument("--state-repeats", type=int, default=5, help="state-only rounds; the best is reported")
+    parser.add_argument("--state-repeats", type=int, default=5, help="state-only rounds; the best is kept")
     parser.add_argument("--skip-scale", action="store_true")
     parser.add_argument("--skip-images", action="store_true")
     parser.add_argument("--json", type=Path, help="also write the JSON here")

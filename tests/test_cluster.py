@@ -81,8 +81,9 @@ def test_a_local_ray_returns_megabyte_results_inline(ray_local):
     def result(nbytes):
         return np.ones(nbytes, np.uint8)
 
-    small, big = result.remote(2 * 2**20), result.remote(cluster.LOCAL_SYSTEM_CONFIG["max_direct_call_object_size"] + 1)
-    assert int(ray_local.get(small).sum()) == 2 * 2**20 and ray_local.get(big).size > 8 * 2**20
+    limit = cluster.LOCAL_SYSTEM_CONFIG["max_direct_call_object_size"]
+    small, big = result.remote(2 * 2**20), result.remote(limit + 1)
+    assert int(ray_local.get(small).sum()) == 2 * 2**20 and ray_local.get(big).size > limit
     where = ray_local.experimental.get_object_locations([small, big])
     assert where[small]["node_ids"] == [], "a 2 MB result went through the object store"
     assert len(where[big]["node_ids"]) == 1
