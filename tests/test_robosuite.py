@@ -126,6 +126,22 @@ def test_nut_assembly_expert_fits_the_nut_on_the_peg(robot):
     assert np.abs(nut[:2] - peg[:2]).max() < 0.01 and nut[2] < peg[2], f"nut at {nut}, peg at {peg}"
 
 
+# jaco seed 0 failed on the handle: its two finger pads, 4.6 cm apart beside the thumb, are wider
+# than the handle's free length, so the thumb landed on the frame's corner and pushed the nut away.
+# Half opened, it grips the frame's far bar with the thumb in the nut's hole and fits the nut.
+def test_nut_assembly_expert_grips_jacos_nut_by_its_frame():
+    env_id = "robosuite/jaco/NutAssemblySquare"
+    env = envs.make(env_id, render_images=False)
+    expert = expert_for(env_id)
+    _, result = rollout(env, expert, 0, record=False)
+    rs = env.unwrapped.rs
+    nut, peg = (rs.sim.data.body_xpos[i] for i in (rs.obj_body_id["SquareNut"], rs.peg1_body_id))
+    env.close()
+    assert expert.grips_frame() and [p.name for p in expert.phases[:2]] == ["preshape", "approach"]
+    assert result.success, f"seed 0: {result.reason} after {result.steps} steps"
+    assert np.abs(nut[:2] - peg[:2]).max() < 0.01 and nut[2] < peg[2], f"nut at {nut}, peg at {peg}"
+
+
 # ur5e seed 6 failed with the hand upright: its forearm landed on the door panel's top edge and the
 # pads stopped 5 cm above the lever; leaned away from the door, the hand pinches the lever and
 # opens the door. Also checked from the same reset: the fingers close in the sense the hand already

@@ -21,6 +21,7 @@ POS_SCALE = 0.05  # m per unit action: robosuite's OSC_POSE output_max for posit
 ROT_SCALE = 0.5  # rad per unit action: its output_max for orientation
 DOWN = np.array([0.0, 0.0, -1.0])
 OPEN, CLOSE = -1.0, 1.0
+HOLD = 0.0  # Jaco's fingers integrate the command's sign: zero keeps them where they are
 
 
 @dataclass
@@ -38,6 +39,7 @@ class Phase:
     done: Callable[[], bool] | None = None  # a task condition that ends the phase instead of reaching
     rotation: Callable[[], np.ndarray] | None = None  # eef orientation goal; None holds the grasp's
     tilt_weight: float | None = None  # None: the expert's default
+    keep_integral: bool = False  # start with the integral action the previous phase ended with
 
 
 class ArmGeometry:
@@ -126,6 +128,18 @@ def yaw_aligned_axis(
     return max(candidates, key=lambda c: float(np.dot(c, current)))
 
 
+def latched(target: Callable[[], np.ndarray]) -> Callable[[], np.ndarray]:
+    """`target` evaluated once, when the phase first asks, and held there."""
+    value: list[np.ndarray] = []
+
+    def fixed():
+        if not value:
+            value.append(target())
+        return value[0]
+
+    return fixed
+
+
 class RobosuiteWaypointExpert(ExpertPolicy):
     """Phase-by-phase OSC waypoints for one robosuite task; subclasses list the phases."""
 
@@ -177,7 +191,8 @@ class RobosuiteWaypointExpert(ExpertPolicy):
             self.index += 1
             self.steps_in_phase = 0
             self._still = 0
-            self._integral[:] = 0.0
+            if not self.phases[min(self.index, len(self.phases) - 1)].keep_integral:
+                self._integral[:] = 0.0
             self._best, self._since_best = np.inf, 0
         return action
 
@@ -353,7 +368,9 @@ class NutAssemblySquareExpert(StackExpert):
 
     # 2: grasp height clears the table for long fingertips, Jaco holds still while closing, the nut
     # is levelled and turned to the quarter turn nearest the base, and lowered only while centred.
-    version = "2"
+    # 3: Jaco (a thumb facing two fingers) grips the frame's far bar, half opened, instead of the
+    # handle, and lowers keeping its integral push; the two-pad grippers are unchanged.
+    version = "3"
 
     clearance = 0.03  # m between the nut's underside and the peg's top while carrying
     slide_depth = 0.04  # m of peg inside the nut when it is let go; it slides the rest itself
@@ -368,6 +385,12 @@ class NutAssemblySquareExpert(StackExpert):
     # The nut goes down only while its centre is this close over the peg's (the 4.6 cm hole leaves the
     # 3.2 cm peg 7 mm a side when square, less when the nut is tilted or a little turned).
     lower_align_tol = 0.003
+    frame_bar_x = -0.03325  # the frame's far bar (opposite the handle) on the nut's x axis, 8.75 cm long
+    frame_opening = 0.06  # m between the pads when lowered over the 2.1 cm bar: the thumb over the hole
+    # Lowering the nut held by the frame: at the peg the stretched Jaco arm holds its place with a
+    # large integral push; reset, and with the action capped at 0.3, it sagged 1.2 cm back toward
+    # the base within 4 steps and set the nut on the peg's edge (13/50 fitted; kept, 28/50).
+    frame_lower_speed = 0.6
 
     def build_phases(self) -> list[Phase]:
         rs = self.env.rs
@@ -378,15 +401,13 @@ class NutAssemblySquareExpert(StackExpert):
         peg_top = self.body_pos(peg)[2] + rs.sim.model.geom_size[peg_geom][2]
         nut_half_height = 0.01  # the nut's boxes are 2 cm thick (robosuite's square-nut.xml)
         table_z = float(rs.table_offset[2])
-        # Close across the handle's width (the nut's y axis), from whichever side is nearer.
-        self.grasp_rot = self.grasp_rotation_for_handle(nut)
+        self.grasp_rot = self.grasp_rotation(nut)
         self._nut_goal_rot = None
+        self._grip_local = self.grip_point(nut, handle)
 
         def handle_target(dz):
             def target():
-                # Toward the handle's free end: near the nut the fingers touch its frame's corners.
-                out = self.body_rot(nut)[:, 0] * self.grip_outward
-                pads = self.env.rs.sim.data.site_xpos[handle] + out + [0, 0, self.grip_above]
+                pads = self.body_pos(nut) + self.body_rot(nut) @ self._grip_local + [0, 0, self.grip_above]
                 clear = table_z + self.arm.finger_depth_below_pads() + self.tip_clearance
                 pads[2] = max(pads[2], clear) + dz
                 return self.arm.site_target_for_pads(pads, self.grasp_rot)
@@ -412,19 +433,28 @@ class NutAssemblySquareExpert(StackExpert):
             return target
 
         carry_z = peg_top + self.clearance + nut_half_height
-        return [
-            Phase("approach", handle_target(0.08), OPEN, tol=0.015),
-            Phase("align", handle_target(0.04), OPEN, tol=0.005, max_steps=30),
-            Phase("descend", handle_target(0.0), OPEN, tol=0.006, max_steps=50),
-            Phase("grasp", self.hold() if self.slow_gripper() else handle_target(0.0), CLOSE,
-                  settle_gripper=True, min_steps=self.close_min_steps, max_steps=90),
+        frame = self.grips_frame()
+        # Fully open, Jaco's thumb spans the whole hole and lands on the frame; opened only this far
+        # it goes down inside the hole while the fingers pass outside the bar.
+        opening, preshape = (HOLD, [self.preshape_phase()]) if frame else (OPEN, [])
+        return preshape + [
+            Phase("approach", handle_target(0.08), opening, tol=0.015),
+            Phase("align", handle_target(0.04), opening, tol=0.005, max_steps=30),
+            Phase("descend", handle_target(0.0), opening, tol=0.006, max_steps=50),
+            # A slow gripper closes with the hand held at the descent's goal, not where the hand got
+            # to: within the descent's 6 mm it overshoots, and Jaco's tips then pressed on the table,
+            # tilted the hand 12 degrees and slid off the bar.
+            Phase("grasp", latched(handle_target(0.0)) if self.slow_gripper() else handle_target(0.0), CLOSE,
+                  settle_gripper=True, min_steps=self.frame_close_steps() if frame else self.close_min_steps,
+                  max_steps=90),
             Phase("lift", self.hold(dz=carry_z - self.body_pos(nut)[2] + 0.02), CLOSE, tol=0.02,
                   max_steps=40),
             Phase("carry", nut_over_peg(carry_z), CLOSE, tol=0.01, max_steps=100, speed=0.6,
                   rotation=lambda: self.squared_rotation(nut)),
             Phase("settle", nut_over_peg(carry_z), CLOSE, tol=0.003, max_steps=30,
                   rotation=lambda: self.squared_rotation(nut)),
-            Phase("lower", nut_down_peg(peg_top - self.slide_depth), CLOSE, max_steps=60, speed=0.3,
+            Phase("lower", nut_down_peg(peg_top - self.slide_depth), CLOSE, max_steps=60,
+                  speed=self.frame_lower_speed if frame else 0.3, keep_integral=frame,
                   done=lambda: self.nut_down(nut, peg_top - self.slide_depth),
                   rotation=lambda: self.squared_rotation(nut)),
             Phase("release", self.hold(), OPEN, settle_gripper=True, min_steps=4, max_steps=60,
@@ -445,6 +475,47 @@ class NutAssemblySquareExpert(StackExpert):
         """
         return self.env.gripper.speed < 0.05
 
+    def frame_close_steps(self) -> int:
+        """Steps Jaco's fingers close on the frame's bar before they may count as settled.
+
+        They pause against the bar at a 3.8 cm pad gap after ~45 steps, short of the 3 cm squeeze
+        that holds the nut, and the nut then slipped out in the carry.
+        """
+        return max(self.close_min_steps, int(0.7 / self.env.gripper.speed))
+
+    def preshape_phase(self) -> Phase:
+        """Open the fingers, where the hand is, until the pads are `frame_opening` apart."""
+
+        def gap() -> float:
+            left, right = self.arm.pad_positions()
+            return float(np.linalg.norm(left - right))
+
+        return Phase("preshape", self.hold(), OPEN, max_steps=60, done=lambda: gap() >= self.frame_opening)
+
+    def grips_frame(self) -> bool:
+        """Whether the fingers close on the nut's frame instead of its handle.
+
+        Jaco's two finger pads sit 4.6 cm apart beside its thumb, wider than the handle's 3.5 cm
+        free length: on the handle the thumb lands on the frame's corner and one finger closes on
+        air. The frame's far bar is 8.75 cm long; the thumb goes into the nut's hole.
+        """
+        return not self.arm.opposed_pads
+
+    def grip_point(self, nut: int, handle: int) -> np.ndarray:
+        """Where (in the nut's frame) the pad centre closes: on the far bar, or on the handle."""
+        if self.grips_frame():
+            return np.array([self.frame_bar_x, 0.0, 0.0])
+        # Toward the handle's free end: near the nut the fingers touch its frame's corners.
+        site = self.env.rs.sim.data.site_xpos[handle] - self.body_pos(nut)
+        return self.body_rot(nut).T @ site + [self.grip_outward, 0.0, 0.0]
+
+    def grasp_rotation(self, nut: int) -> np.ndarray:
+        """Across the handle's width (the nut's y axis) from whichever side is nearer; on the frame,
+        across the bar (the nut's x axis), closing from the thumb in the hole out to the fingers."""
+        if self.grips_frame():
+            return self.arm.top_down_rotation(-self.body_rot(nut)[:, 0])
+        return self.grasp_rotation_for_handle(nut)
+
     def grasp_rotation_for_handle(self, nut: int) -> np.ndarray:
         across = self.body_rot(nut)[:, 1]
         flat = np.array([across[0], across[1], 0.0]) / (np.linalg.norm(across[:2]) + 1e-9)
@@ -453,17 +524,17 @@ class NutAssemblySquareExpert(StackExpert):
 
     def goal_yaw(self, nut: int, yaw: float) -> float:
         """The nut's yaw on the peg: of the quarter turns within 90 degrees of `yaw`, the one that
-        puts the handle, and so the hand, nearest the robot's base."""
+        puts the grip (the handle, or the frame's bar Jaco holds), and so the hand, nearest the
+        robot's base."""
         nearest = np.round(yaw / (np.pi / 2)) * (np.pi / 2)
         rs = self.env.rs
-        handle = rs.sim.data.site_xpos[rs.object_site_ids[0]] - self.body_pos(nut)
-        handle_local = self.body_rot(nut).T @ handle
+        grip = self._grip_local
         peg = self.body_pos(rs.peg1_body_id)
         base = np.asarray(self.env.robot.base_pos, dtype=float)
 
         def reach(goal):
             c, s_ = np.cos(goal), np.sin(goal)
-            hand = peg[:2] + np.array([[c, -s_], [s_, c]]) @ handle_local[:2]
+            hand = peg[:2] + np.array([[c, -s_], [s_, c]]) @ grip[:2]
             return float(np.linalg.norm(hand - base[:2]))
 
         turns = [nearest + k * np.pi / 2 for k in (-2, -1, 0, 1, 2)]
