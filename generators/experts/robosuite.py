@@ -364,7 +364,8 @@ class PickPlaceCanExpert(StackExpert):
 
 @register_expert("robosuite/*/NutAssemblySquare")
 class NutAssemblySquareExpert(StackExpert):
-    """Pinch the square nut's handle, lift it above the peg, square it up, lower it over, let go."""
+    """Pinch the square nut's handle (Jaco: its frame's far bar), lift it above the peg, square it up,
+    lower it over, let go."""
 
     # 2: grasp height clears the table for long fingertips, Jaco holds still while closing, the nut
     # is levelled and turned to the quarter turn nearest the base, and lowered only while centred.
@@ -405,7 +406,7 @@ class NutAssemblySquareExpert(StackExpert):
         self._nut_goal_rot = None
         self._grip_local = self.grip_point(nut, handle)
 
-        def handle_target(dz):
+        def grip_target(dz):
             def target():
                 pads = self.body_pos(nut) + self.body_rot(nut) @ self._grip_local + [0, 0, self.grip_above]
                 clear = table_z + self.arm.finger_depth_below_pads() + self.tip_clearance
@@ -438,13 +439,13 @@ class NutAssemblySquareExpert(StackExpert):
         # it goes down inside the hole while the fingers pass outside the bar.
         opening, preshape = (HOLD, [self.preshape_phase()]) if frame else (OPEN, [])
         return preshape + [
-            Phase("approach", handle_target(0.08), opening, tol=0.015),
-            Phase("align", handle_target(0.04), opening, tol=0.005, max_steps=30),
-            Phase("descend", handle_target(0.0), opening, tol=0.006, max_steps=50),
+            Phase("approach", grip_target(0.08), opening, tol=0.015),
+            Phase("align", grip_target(0.04), opening, tol=0.005, max_steps=30),
+            Phase("descend", grip_target(0.0), opening, tol=0.006, max_steps=50),
             # A slow gripper closes with the hand held at the descent's goal, not where the hand got
             # to: within the descent's 6 mm it overshoots, and Jaco's tips then pressed on the table,
             # tilted the hand 12 degrees and slid off the bar.
-            Phase("grasp", latched(handle_target(0.0)) if self.slow_gripper() else handle_target(0.0), CLOSE,
+            Phase("grasp", latched(grip_target(0.0)) if self.slow_gripper() else grip_target(0.0), CLOSE,
                   settle_gripper=True, min_steps=self.frame_close_steps() if frame else self.close_min_steps,
                   max_steps=90),
             Phase("lift", self.hold(dz=carry_z - self.body_pos(nut)[2] + 0.02), CLOSE, tol=0.02,
