@@ -84,6 +84,15 @@ def test_a_local_ray_returns_megabyte_results_inline(ray_local):
     limit = cluster.LOCAL_SYSTEM_CONFIG["max_direct_call_object_size"]
     small, big = result.remote(2 * 2**20), result.remote(limit + 1)
     assert int(ray_local.get(small).sum()) == 2 * 2**20 and ray_local.get(big).size > limit
-    where = ray_local.experimental.get_object_locations([small, big])
-    assert where[small]["node_ids"] == [], "a 2 MB result went through the object store"
-    assert len(where[big]["node_ids"]) == 1
+
+    def nodes(ref):
+        return ray_local.experimental.get_object_locations([ref])[ref]["node_ids"]
+
+    # The owner learns where a stored object is a moment after the call returns: wait for the big
+    # one's location, then the small one has had as long (a stored object would show a node by then).
+    deadline = time.monotonic() + 20
+    while not nodes(big) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert len(nodes(big)) == 1, "a result over the limit did not go through the object store"
+    time.sleep(0.5)
+    assert nodes(small) == [], "a 2 MB result went through the object store"
