@@ -122,15 +122,7 @@ def shutdown() -> None:
     global _started_here
     if ray.is_initialized():
         ray.shutdown()
-    # Ray settings of the embedded local instance (a cluster's are its own, set by `ray start --head
-# --system-config ...`). Results up to 8 MiB come back inline in the call's reply instead of through
-# the shared-memory object store: a batch of state-only episodes is 0.2-2 MB, above Ray's 100 KB
-# default, and putting it through the store costs the raylet and the worker a few ms of CPU per
-# call. In an A/B of 12 runs each (2 workers, reach-v3, 2-core machine) the CPU the workers and
-# Ray's processes spent outside the episodes fell from 5.3% to 3.9% of the episodes' own (medians).
-LOCAL_SYSTEM_CONFIG: dict[str, Any] = {"max_direct_call_object_size": 8 * 2**20}
-
-_started_here = False
+    _started_here = False
 
 
 def actor_options(**overrides: Any) -> dict[str, Any]:
