@@ -114,14 +114,21 @@ def test_lift_expert_succeeds(env_id):
 # kinova3 seed 0 held the nut 6 cm beyond the peg, tilted 24 degrees, and jammed it on the peg's edge,
 # at the edge of the arm's reach; the nut turned to put its handle nearer the base and lowered only
 # while centred fits.
-@pytest.mark.parametrize("robot", ["panda", "kinova3"])
-def test_nut_assembly_expert_fits_the_nut_on_the_peg(robot):
+def _nut_assembly_seed_0(robot):
+    """Run `robot`'s NutAssemblySquare expert on seed 0: (expert, result, nut position, peg position)."""
     env_id = f"robosuite/{robot}/NutAssemblySquare"
     env = envs.make(env_id, render_images=False)
+    expert = expert_for(env_id)
+    _, result = rollout(env, expert, 0, record=False)
     rs = env.unwrapped.rs
-    _, result = rollout(env, expert_for(env_id), 0, record=False)
-    nut, peg = (rs.sim.data.body_xpos[i] for i in (rs.obj_body_id["SquareNut"], rs.peg1_body_id))
+    nut, peg = (rs.sim.data.body_xpos[i].copy() for i in (rs.obj_body_id["SquareNut"], rs.peg1_body_id))
     env.close()
+    return expert, result, nut, peg
+
+
+@pytest.mark.parametrize("robot", ["panda", "kinova3"])
+def test_nut_assembly_expert_fits_the_nut_on_the_peg(robot):
+    _, result, nut, peg = _nut_assembly_seed_0(robot)
     assert result.success, f"seed 0: {result.reason} after {result.steps} steps"
     assert np.abs(nut[:2] - peg[:2]).max() < 0.01 and nut[2] < peg[2], f"nut at {nut}, peg at {peg}"
 
@@ -130,13 +137,7 @@ def test_nut_assembly_expert_fits_the_nut_on_the_peg(robot):
 # than the handle's free length, so the thumb landed on the frame's corner and pushed the nut away.
 # Half opened, it grips the frame's far bar with the thumb in the nut's hole and fits the nut.
 def test_nut_assembly_expert_grips_jacos_nut_by_its_frame():
-    env_id = "robosuite/jaco/NutAssemblySquare"
-    env = envs.make(env_id, render_images=False)
-    expert = expert_for(env_id)
-    _, result = rollout(env, expert, 0, record=False)
-    rs = env.unwrapped.rs
-    nut, peg = (rs.sim.data.body_xpos[i] for i in (rs.obj_body_id["SquareNut"], rs.peg1_body_id))
-    env.close()
+    expert, result, nut, peg = _nut_assembly_seed_0("jaco")
     assert expert.grips_frame() and [p.name for p in expert.phases[:2]] == ["preshape", "approach"]
     assert result.success, f"seed 0: {result.reason} after {result.steps} steps"
     assert np.abs(nut[:2] - peg[:2]).max() < 0.01 and nut[2] < peg[2], f"nut at {nut}, peg at {peg}"
