@@ -34,7 +34,7 @@ ACTOR_DEFAULTS: dict[str, Any] = {
 # --system-config ...`). Results up to 8 MiB come back inline in the call's reply instead of through
 # the shared-memory object store: a batch of state-only episodes is 0.2-2 MB, above Ray's 100 KB
 # default, and putting it through the store costs the raylet and the worker a few ms of CPU per
-# call. In an A/B of 12 runs each (2 workers, reach-v3, 2-core machine) the CPU the workers and
+# call. In a one-off A/B of 12 runs each (2 workers, reach-v3, 2-core machine) the CPU the workers and
 # Ray's processes spent outside the episodes fell from 5.3% to 3.9% of the episodes' own (medians).
 LOCAL_SYSTEM_CONFIG: dict[str, Any] = {"max_direct_call_object_size": 8 * 2**20}
 
