@@ -38,8 +38,6 @@ ACTOR_DEFAULTS: dict[str, Any] = {
 # Ray's processes spent outside the episodes fell from 5.3% to 3.9% of the episodes' own (medians).
 LOCAL_SYSTEM_CONFIG: dict[str, Any] = {"max_direct_call_object_size": 8 * 2**20}
 
-_started_here = False
-
 
 def _project_env_vars() -> dict[str, str]:
     env = dict(RUNTIME_ENV_VARS)
@@ -57,7 +55,6 @@ def connect(address: str | None = None, num_cpus: int | None = None, **init_kwar
     """
     import ray
 
-    global _started_here
     address = address or os.environ.get("RAY_ADDRESS") or None
     if address:
         check_reachable(address)  # a malformed or dead address fails here, whatever this process holds
@@ -86,7 +83,6 @@ def connect(address: str | None = None, num_cpus: int | None = None, **init_kwar
         # The embedded instance serves this machine only: keep its traffic on loopback.
         kwargs["_node_ip_address"] = "127.0.0.1"
         kwargs["_system_config"] = {**LOCAL_SYSTEM_CONFIG, **init_kwargs.pop("_system_config", {})}
-        _started_here = True
     kwargs.update(init_kwargs)
     try:
         ray.init(**kwargs)
@@ -116,13 +112,13 @@ def check_reachable(address: str, timeout_s: float = 5.0) -> None:
 
 
 def shutdown() -> None:
-    """Shut down Ray if this process started it."""
+    """Disconnect this process from Ray: a local instance that `connect` started stops with it, a
+    cluster joined by address keeps running. Callers that may run inside someone else's Ray session
+    decide whether to call this (see generators.scheduling.ray_session)."""
     import ray
 
-    global _started_here
     if ray.is_initialized():
         ray.shutdown()
-    _started_here = False
 
 
 def actor_options(**overrides: Any) -> dict[str, Any]:

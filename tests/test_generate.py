@@ -396,9 +396,10 @@ def test_a_seed_that_always_crashes_its_worker_becomes_a_failed_attempt(ray_loca
     directory = tmp_path / "out" / "faulty__planar2__crash"
     manifest = json.loads((directory / MANIFEST).read_text())
     assert summary.complete and manifest["counts"] == {"attempted": 4, "kept": 3, "failed": 1}
-    # 4 deaths of seed 1; on a loaded machine Ray has also reported a fresh replacement as unavailable
-    # once more (ActorUnavailableError, "may or may not have been executed"): one more replacement,
-    # an uncharged re-run, and the same dataset (the counts above and the seeds below).
+    # 4 deaths of seed 1. At least, not exactly: a call that Ray reports as unavailable
+    # (ActorUnavailableError, "may or may not have been executed": an RPC that failed under load)
+    # counts as one more death, with one more replacement and re-run, and the same dataset (the counts
+    # above and the seeds below).
     assert summary.worker_deaths >= 4 and summary.reruns >= 3  # (an episode queued behind it re-runs too)
     assert [e.seed for e in FarmDataset(directory).episodes(images=False)] == [0, 2, 3]
     (error,) = summary.errors["faulty/planar2/crash"]
