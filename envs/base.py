@@ -121,6 +121,12 @@ class FarmEnv(gym.Env):
         self._check_open()
         return self._render_camera(self.cameras[0])
 
+    def observe(self) -> dict[str, Any]:
+        """The observation of the simulator's current state, as reset/step return it: after
+        `set_sim_state`, what the env showed at that step (how recorded states are re-rendered)."""
+        self._check_open()
+        return self._observe()
+
     def close(self) -> None:
         if not self._closed:
             self._closed = True

@@ -271,8 +271,12 @@ class FarmDataset:
             path = self.directory / shard["file"]
             if not path.exists():
                 raise DatasetError(f"{path}: listed in the manifest but missing; run `farm verify {self.directory}`")
-            with h5py.File(path, "r") as f:
-                self._index.extend((shard["file"], k) for k in demo_keys(f["data"]))
+            try:
+                with h5py.File(path, "r") as f:
+                    self._index.extend((shard["file"], k) for k in demo_keys(f["data"]))
+            except (OSError, KeyError) as exc:  # truncated or not HDF5, or no data group
+                raise DatasetError(f"{path}: unreadable ({exc}); `farm verify {self.directory}` checks every "
+                                   "shard, and re-running its `farm generate` command regenerates it") from None
 
     @property
     def env_id(self) -> str:

@@ -25,6 +25,8 @@ for e in "${train_envs[@]}"; do gen_args+=(--env "$e"); done
 $farm generate "${gen_args[@]}" --episodes "${DEMO_EPISODES:-16}" --image-size 64 --workers "$workers" \
   --out "$out/data"
 $farm verify "$out/data"
+# Two of the demonstrations as videos and a filmstrip (from the stored frames).
+$farm replay "$out/data/pybullet__kuka__pick-cube" --episodes 0 1 --out "$out/replay"
 
 echo "== 4/6 pre-train HPT-small on the union of the datasets -> $out/ckpt"
 $farm train --data "$out/data" --model small --encoder cnn --steps "${DEMO_TRAIN_STEPS:-400}" \

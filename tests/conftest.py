@@ -34,20 +34,21 @@ def clean_registry():
 
 @pytest.fixture(scope="session")
 def write_template_dataset():
-    """`write(out, episodes, image_size, episodes_per_shard)`: expert episodes of the template env
-    (one camera, "top") written by the real DatasetWriter, no Ray; returns the dataset directory."""
+    """`write(out, episodes, image_size, episodes_per_shard, env_id=template/planar2/reach,
+    render_images=True)`: expert episodes written by the real DatasetWriter, no Ray (the template env
+    has one camera, "top"); returns the dataset directory."""
     import envs
     import envs._template.template  # noqa: F401
     from generators.dataset import DatasetWriter
     from generators.experts import expert_for, rollout
 
-    env_id = "template/planar2/reach"
-
-    def write(out, episodes: int, image_size: int, episodes_per_shard: int):
+    def write(out, episodes: int, image_size: int, episodes_per_shard: int,
+              env_id: str = "template/planar2/reach", render_images: bool = True):
         spec = envs.spec(env_id)
-        config = envs.resolve_config(spec, {"image_size": image_size})
+        config = envs.resolve_config(spec, {"image_size": image_size, "render_images": render_images})
+        cameras = list(config["cameras"] or spec.embodiment.cameras) if render_images else []
         writer = DatasetWriter(out, env_id=env_id, env_config=config, embodiment=spec.embodiment.to_json(),
-                               instruction=spec.task.instruction, cameras=["top"], generator={"name": "t"},
+                               instruction=spec.task.instruction, cameras=cameras, generator={"name": "t"},
                                base_seed=0, target_episodes=episodes, max_attempts=10 * episodes,
                                episodes_per_shard=episodes_per_shard)
         env, expert = envs.make(env_id, **config), expert_for(env_id)
