@@ -166,6 +166,20 @@ def test_door_expert_leans_clear_of_the_door_and_opens_it():
     assert result.success, f"seed 6: {result.reason} after {result.steps} steps"
 
 
+# panda seed 19 failed leaned 0.2 rad like the other arms: Panda's palm reaches 10 cm either side of
+# its pads, past the panel's face 8 cm off the lever, so it pressed on the panel, the hand twisted 62
+# degrees before the grasp and the fingers closed beside the lever. Leaned as far as its measured
+# palm needs to clear the panel by 1 cm (0.52 rad), it pinches the lever and opens the door.
+def test_door_expert_leans_a_wide_hand_clear_of_the_panel():
+    env_id = "robosuite/panda/Door"
+    env = envs.make(env_id, render_images=False)
+    expert = expert_for(env_id)
+    _, result = rollout(env, expert, 19, record=False)
+    env.close()
+    assert 0.4 < expert.lean_angle < 0.6, f"lean {expert.lean_angle}"
+    assert result.success, f"seed 19: {result.reason} after {result.steps} steps"
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "env_id", [f"robosuite/{arm}/{task}" for task in TARGET_TASKS for arm in ARMS]

@@ -65,6 +65,26 @@ class ArmGeometry:
         self.opposed_pads = len(self._pads[0]) == len(self._pads[1])
         self._fingers = [self.sim.model.geom_name2id(n) for side in ("left_finger", "right_finger")
                          for n in geoms[side]]
+        self.hand_points = (self._rigid_collision_points() - self.pad_centre()) @ rot
+
+    def _rigid_collision_points(self) -> np.ndarray:
+        """World vertices of every collision geom fixed to the eef site: the hand without its fingers,
+        and the arm's last link (posture-independent, unlike the rest of the arm)."""
+        model, data = self.sim.model._model, self.sim.data._data
+        root = model.site_bodyid[self.site]
+        while model.body_jntnum[root] == 0 and root != 0:
+            root = model.body_parentid[root]
+
+        def fixed(body: int) -> bool:
+            while body != root:
+                if body == 0 or model.body_jntnum[body] > 0:
+                    return False
+                body = model.body_parentid[body]
+            return True
+
+        points = [geom_vertices(model, data, g) for g in range(model.ngeom)
+                  if (model.geom_contype[g] or model.geom_conaffinity[g]) and fixed(model.geom_bodyid[g])]
+        return np.concatenate(points)
 
     def pos(self) -> np.ndarray:
         return self.sim.data.site_xpos[self.site].copy()
@@ -110,6 +130,18 @@ class ArmGeometry:
     def site_target_for_pads(self, pad_point: np.ndarray, rot: np.ndarray) -> np.ndarray:
         """Where the eef site must go for the finger-pad centre to be at `pad_point`."""
         return pad_point - rot @ self.pad_offset
+
+
+def geom_vertices(model, data, geom: int) -> np.ndarray:
+    """World points bounding a geom, now: a mesh's vertices, else its bounding box's corners."""
+    if model.geom_type[geom] == 7:  # mjGEOM_MESH
+        mesh = model.geom_dataid[geom]
+        start = model.mesh_vertadr[mesh]
+        local = model.mesh_vert[start:start + model.mesh_vertnum[mesh]]
+    else:
+        signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)])
+        local = model.geom_aabb[geom, :3] + signs * model.geom_aabb[geom, 3:]
+    return data.geom_xpos[geom] + local @ data.geom_xmat[geom].reshape(3, 3).T
 
 
 def yaw_aligned_axis(
@@ -579,7 +611,9 @@ class DoorExpert(RobosuiteWaypointExpert):
 
     # 2: two-pad grippers rise before lining up over the lever, hover just above it, close in the
     # sense nearer the hand's and lean away from the door.
-    version = "2"
+    # 3: a hand whose palm would press on the panel at that lean (Panda's) leans further, as far as
+    # its measured rigid geometry needs to clear the panel; the other arms are unchanged.
+    version = "3"
 
     turn_step = 0.25  # rad ahead on the lever's arc per step
     pull_step = 0.08  # rad ahead on the door's arc per step
@@ -596,6 +630,12 @@ class DoorExpert(RobosuiteWaypointExpert):
     # lands on the panel's top edge or rubs its face and the hand stops 4-5 cm above the lever. The
     # flat pads still close on the 3 cm lever 11 degrees off square.
     lean = 0.2
+    # A hand wider than the lever's 8 cm off the door leans further, the least that keeps its rigid
+    # part (palm and last link) this far off the panel's face: Panda's palm reaches 10 cm either side
+    # of its pads; upright or at 0.2 rad it pressed on the panel in every seed, twisted the hand up to
+    # 65 degrees before the grasp, and kept its wrist on the handle's base cylinder while turning.
+    panel_margin = 0.01
+    max_lean = 0.7
 
     def build_phases(self) -> list[Phase]:
         rs = self.env.rs
@@ -662,8 +702,26 @@ class DoorExpert(RobosuiteWaypointExpert):
         away = axis * np.sign(np.dot(self.handle_pos() - self.joint_anchor(self._latch), axis))
         away[2] = 0.0
         # About this axis a positive turn tips the hand's top (its +z side) toward `away`.
-        lean_axis = np.cross([0.0, 0.0, 1.0], away / np.linalg.norm(away))
-        return Rotation.from_rotvec(lean_axis * self.lean).as_matrix() @ rot
+        away /= np.linalg.norm(away)
+        lean_axis = np.cross([0.0, 0.0, 1.0], away)
+
+        def leaned(angle: float) -> np.ndarray:
+            return Rotation.from_rotvec(lean_axis * angle).as_matrix() @ rot
+
+        angles = np.arange(self.lean, self.max_lean + 1e-9, 0.01)
+        clear = [a for a in angles if self.panel_clearance(leaned(a), away) >= self.panel_margin]
+        self.lean_angle = float(clear[0] if clear else self.max_lean)
+        return leaned(self.lean_angle)
+
+    def panel_clearance(self, rot: np.ndarray, away: np.ndarray) -> float:
+        """Gap (m) between the door panel's face and the nearest rigid point of the hand, with the
+        pads on the handle and the eef at orientation `rot`; `away` points from the door to the lever."""
+        model, data = self.env.rs.sim.model, self.env.rs.sim.data
+        panel = model.geom_name2id(self.env.rs.door.naming_prefix + "panel")
+        panel_rot = data.geom_xmat[panel].reshape(3, 3)
+        half_thickness = np.abs(panel_rot.T @ away) @ model.geom_size[panel]
+        face = float(np.dot(self.handle_pos() - data.geom_xpos[panel], away) - half_thickness)
+        return face + float((self.arm.hand_points @ rot.T @ away).min())
 
     def hover_height(self) -> float:
         """Pad height (m) above the lever's centre at which the fingertips just clear its top."""
