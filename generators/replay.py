@@ -79,12 +79,12 @@ def plan_replay(directory: str | os.PathLike, episodes: list[int], out: str | os
         raise ValueError(f"--fps must be > 0, got {fps}")
     stored = bool(dataset.manifest["env_config"].get("render_images"))  # then every step has its frames
     rerender = rerender or image_size is not None or cameras is not None or not stored
-    config = _render_config(dataset, image_size, cameras) if rerender else None
+    config = render_config(dataset, image_size, cameras) if rerender else None
     return ReplayPlan(dataset, list(dict.fromkeys(episodes)), Path(out), rerender, config,
                       float(fps or dataset.embodiment.get("control_hz") or 20.0))
 
 
-def _render_config(dataset: FarmDataset, image_size: int | None, cameras: list[str] | None) -> dict[str, Any]:
+def render_config(dataset: FarmDataset, image_size: int | None, cameras: list[str] | None) -> dict[str, Any]:
     """The dataset's env config with cameras on; validated by the registry (unknown camera, size)."""
     import envs
 
@@ -159,7 +159,7 @@ def _frames(plan: ReplayPlan, env, episode: Episode, bar) -> tuple[list[np.ndarr
     pixel_diffs = []
     comparable = [c for c in env.cameras if c in episode.images
                   and episode.images[c].shape[1:3] == (env.image_size, env.image_size)]
-    for t, views in enumerate(_rerender(env, episode)):
+    for t, views in enumerate(rerender_steps(env, episode.seed, episode.sim_states)):
         step_error = float(np.max(np.abs(views["state"] - episode.states[t]))) if episode.states.size else 0.0
         error = max(error, step_error)
         if first_bad is None and not step_error <= STATE_ATOL:
@@ -173,11 +173,13 @@ def _frames(plan: ReplayPlan, env, episode: Episode, bar) -> tuple[list[np.ndarr
                     "pixel_error": float(np.mean(pixel_diffs)) if pixel_diffs else None}
 
 
-def _rerender(env, episode: Episode) -> Iterator[dict[str, Any]]:
-    """The observation at each recorded step, from the recorded simulator state."""
-    env.reset(seed=episode.seed)  # the episode's scene (objects, layout) before its states are restored
-    for state in episode.sim_states:
-        env.unwrapped.set_sim_state(state)
+def rerender_steps(env, seed: int, sim_states: np.ndarray) -> Iterator[dict[str, Any]]:
+    """The observation at each recorded step of an episode, from its recorded simulator states."""
+    env.reset(seed=seed)  # the episode's scene (objects, layout) before its states are restored
+    for state in sim_states:
+        # A writable copy: states that come through Ray's object store are read-only views, which
+        # MuJoCo's mj_setState refuses.
+        env.unwrapped.set_sim_state(np.array(state, dtype=np.float64))
         yield env.unwrapped.observe()
 
 

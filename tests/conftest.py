@@ -63,3 +63,17 @@ def write_template_dataset():
         return out
 
     return write
+
+
+@pytest.fixture(scope="session")
+def reach_with_images(tmp_path_factory, write_template_dataset):
+    """Two Meta-World reach expert episodes with 24 px images of the env's default cameras, one shard."""
+    return write_template_dataset(tmp_path_factory.mktemp("img") / "metaworld__sawyer__reach-v3", 2, 24, 2,
+                                  "metaworld/sawyer/reach-v3")
+
+
+@pytest.fixture(scope="session")
+def reach_state_only(tmp_path_factory, write_template_dataset):
+    """The same two episodes, state-only, one per shard."""
+    return write_template_dataset(tmp_path_factory.mktemp("state") / "metaworld__sawyer__reach-v3", 2, 24, 1,
+                                  "metaworld/sawyer/reach-v3", render_images=False)

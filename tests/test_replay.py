@@ -10,21 +10,7 @@ from farm.cli import main
 from generators.dataset import DatasetError
 from generators.replay import plan_replay, replay
 
-REACH = "metaworld/sawyer/reach-v3"
 DIRNAME = "metaworld__sawyer__reach-v3"
-
-
-@pytest.fixture(scope="module")
-def reach_images(tmp_path_factory, write_template_dataset):
-    """Two Meta-World reach episodes with 24 px images of the env's default cameras."""
-    return write_template_dataset(tmp_path_factory.mktemp("img") / DIRNAME, 2, 24, 1, REACH)
-
-
-@pytest.fixture(scope="module")
-def reach_states(tmp_path_factory, write_template_dataset):
-    """The same two episodes, state-only."""
-    return write_template_dataset(tmp_path_factory.mktemp("state") / DIRNAME, 2, 24, 2, REACH,
-                                  render_images=False)
 
 
 def _frames(path):
@@ -34,15 +20,16 @@ def _frames(path):
         return [frame for frame in reader]
 
 
-def test_a_state_only_dataset_rerenders_the_frames_a_camera_run_stored(reach_images, reach_states, tmp_path):
+def test_a_state_only_dataset_rerenders_the_frames_a_camera_run_stored(reach_with_images, reach_state_only,
+                                                                        tmp_path):
     """Re-rendered from states, each frame is the one the image dataset recorded at that step."""
     from generators.dataset import FarmDataset
 
-    plan = plan_replay(reach_states, [0, 1], tmp_path / "re", image_size=24,
-                       cameras=FarmDataset(reach_images).cameras)
+    plan = plan_replay(reach_state_only, [0, 1], tmp_path / "re", image_size=24,
+                       cameras=FarmDataset(reach_with_images).cameras)
     assert plan.rerender  # a state-only dataset has no frames of its own
     results = replay(plan, progress=False)
-    stored = FarmDataset(reach_images)
+    stored = FarmDataset(reach_with_images)
     for result in results:
         assert result.source == "rerendered" and result.reproduced and result.state_error < 1e-5
         episode = stored.episode(result.index)
@@ -57,27 +44,28 @@ def test_a_state_only_dataset_rerenders_the_frames_a_camera_run_stored(reach_ima
     assert (tmp_path / "re" / "filmstrip.png").stat().st_size > 1000
 
 
-def test_rerendering_an_image_dataset_matches_its_stored_pixels(reach_images, tmp_path):
+def test_rerendering_an_image_dataset_matches_its_stored_pixels(reach_with_images, tmp_path):
     """Same cameras and size: the renderer gives back the stored pixels (before any video coding)."""
-    (result,) = replay(plan_replay(reach_images, [1], tmp_path / "re", rerender=True), progress=False)
+    (result,) = replay(plan_replay(reach_with_images, [1], tmp_path / "re", rerender=True), progress=False)
     assert result.reproduced and result.pixel_error == 0.0
 
 
-def test_stored_images_need_no_simulator(reach_images, tmp_path, monkeypatch):
+def test_stored_images_need_no_simulator(reach_with_images, tmp_path, monkeypatch):
     import generators.replay as module
 
     monkeypatch.setattr(module, "_make_env", lambda plan: pytest.fail("made an env for stored images"))
-    (result,) = replay(plan_replay(reach_images, [0], tmp_path / "stored"), progress=False)
+    (result,) = replay(plan_replay(reach_with_images, [0], tmp_path / "stored"), progress=False)
     assert result.source == "stored" and result.state_error is None
     assert len(_frames(result.video)) == result.steps
 
 
-def test_states_that_do_not_reproduce_the_observations_fail_naming_the_step(reach_states, tmp_path, capsys):
+def test_states_that_do_not_reproduce_the_observations_fail_naming_the_step(reach_state_only, tmp_path,
+                                                                             capsys):
     """A tampered simulator state (the arm's joints moved from step 10 on) is found, and the exit is 1."""
     import shutil
 
     broken = tmp_path / DIRNAME
-    shutil.copytree(reach_states, broken)
+    shutil.copytree(reach_state_only, broken)
     shard = sorted(broken.glob("shard-*.hdf5"))[0]
     with h5py.File(shard, "r+") as f:
         states = f["data/demo_0/states"]
@@ -91,28 +79,28 @@ def test_states_that_do_not_reproduce_the_observations_fail_naming_the_step(reac
     assert summary["episodes"][0]["first_bad_step"] == 10
 
 
-def test_bad_arguments_fail_before_anything_is_written(reach_states, tmp_path, capsys):
+def test_bad_arguments_fail_before_anything_is_written(reach_state_only, tmp_path, capsys):
     out = tmp_path / "out"
     with pytest.raises(ValueError, match=r"episode\(s\) \[7\] out of range: .* has 2 episodes \(0-1\)"):
-        plan_replay(reach_states, [0, 7], out)
+        plan_replay(reach_state_only, [0, 7], out)
     with pytest.raises(ValueError, match=r"unknown camera\(s\) \['nope'\]"):
-        plan_replay(reach_states, [0], out, cameras=["nope"])
+        plan_replay(reach_state_only, [0], out, cameras=["nope"])
     with pytest.raises(ValueError, match="--fps must be > 0"):
-        plan_replay(reach_states, [0], out, fps=0)
+        plan_replay(reach_state_only, [0], out, fps=0)
     import shutil
 
     for name in ("a", "b"):
-        shutil.copytree(reach_states, tmp_path / "root" / name / reach_states.name)
+        shutil.copytree(reach_state_only, tmp_path / "root" / name / reach_state_only.name)
     assert main(["replay", str(tmp_path / "root"), "--out", str(out)]) != 0
     assert "holds 2 datasets; name one, e.g. `farm replay " in capsys.readouterr().err
     assert not out.exists()
 
 
-def test_a_truncated_shard_is_named_with_the_fix(reach_states, tmp_path):
+def test_a_truncated_shard_is_named_with_the_fix(reach_state_only, tmp_path):
     import shutil
 
     broken = tmp_path / DIRNAME
-    shutil.copytree(reach_states, broken)
+    shutil.copytree(reach_state_only, broken)
     shard = sorted(broken.glob("shard-*.hdf5"))[0]
     shard.write_bytes(shard.read_bytes()[:200])
     with pytest.raises(DatasetError, match=rf"{shard.name}: unreadable .*farm verify"):

@@ -1,0 +1,227 @@
+"""Give a dataset images (or other ones) from its simulator states, on Ray workers.
+
+What robomimic's `dataset_states_to_obs.py` does for its datasets: generation can run state-only,
+without the rendering that is most of an image run's cost, and the cameras and resolution a training run needs are chosen afterwards. Each
+episode is re-rendered on a worker as `farm replay --rerender` does (reset with its seed, restore
+each step's recorded state, observe), and the driver writes shards that mirror the source's one for
+one (same episodes, seeds and attempt ranges), so the result is the dataset that a run with cameras
+on and the same seeds would have written: on the shipped families the re-rendered pixels equal the
+stored ones. An episode whose states do not reproduce its recorded proprioception stops the run,
+naming it, and the output stays marked unfinished. A run resumes: an output shard counts once its
+file matches the sha256 its manifest lists.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import sys
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from generators.dataset import (
+    MANIFEST,
+    STATS,
+    DatasetError,
+    FarmDataset,
+    ShardFile,
+    _now,
+    demo_keys,
+    git_sha,
+    read_episode,
+    sha256_file,
+    write_json_atomic,
+)
+from generators.replay import STATE_ATOL, render_config, rerender_steps
+
+IN_FLIGHT_PER_WORKER = 2
+
+
+@dataclass
+class RenderPlan:
+    """One dataset to render: where from, where to, with which env config (checked before Ray starts)."""
+
+    source: FarmDataset
+    out: Path
+    config: dict[str, Any]
+
+
+@dataclass
+class RenderSummary:
+    out: Path
+    episodes: int  # rendered in this run
+    shards_kept: int  # output shards a previous run had completed
+
+
+def plan_render(source: str | os.PathLike, out: str | os.PathLike, *, image_size: int | None = None,
+                cameras: list[str] | None = None) -> RenderPlan:
+    """Check the source (it must pass `farm verify`) and the render settings."""
+    from generators.verify import verify_dataset
+
+    source, out = Path(source), Path(out)
+    if out.resolve() == source.resolve():
+        raise ValueError(f"--out {out} is the source dataset itself; render into a new directory")
+    problems = verify_dataset(source).problems
+    if problems:
+        raise DatasetError(f"{source} fails `farm verify`: {problems[0]}")
+    dataset = FarmDataset(source)
+    return RenderPlan(dataset, out, render_config(dataset, image_size, cameras))
+
+
+def render_dataset(plan: RenderPlan, pool_size: int, *, progress: bool = True) -> RenderSummary:
+    """Render every episode of `plan.source` into `plan.out` on Ray (connected by the caller)."""
+    from tqdm import tqdm
+
+    manifest = _open_output(plan)
+    done = {s["file"] for s in manifest["shards"]}
+    todo = [s for s in plan.source.manifest["shards"] if s["file"] not in done]
+    kept = len(plan.source.manifest["shards"]) - len(todo)
+    total = sum(s["episodes"] for s in todo)
+    bar = tqdm(total=total, desc=f"render {plan.source.env_id}", unit="ep", file=sys.stderr,
+               disable=not (progress and sys.stderr.isatty()), dynamic_ncols=True)
+    task = _remote_task(pool_size)
+    rendered = 0
+    try:
+        for shard in todo:
+            _render_shard(plan, manifest, shard, task, pool_size, bar)
+            rendered += shard["episodes"]
+    finally:
+        bar.close()
+    _finish(plan, manifest)
+    return RenderSummary(plan.out, rendered, kept)
+
+
+def _open_output(plan: RenderPlan) -> dict[str, Any]:
+    """The output manifest: a resumed one (its good shards kept), or a new one from the source's."""
+    source = plan.source.manifest
+    origin = {"dataset": str(plan.source.directory.resolve()), "git_sha": source.get("git_sha"),
+              "env_config": source["env_config"], "shards": [s["sha256"] for s in source["shards"]]}
+    path = plan.out / MANIFEST
+    if path.exists():
+        manifest = json.loads(path.read_text())
+        if manifest.get("rendered_from") != origin or manifest.get("env_config") != plan.config:
+            raise DatasetError(f"{plan.out}: holds a render of another dataset or with other settings; "
+                               "use another --out or delete the directory")
+        good = []
+        for shard in manifest["shards"]:  # in order: the first bad one and all after it are redone
+            file = plan.out / shard["file"]
+            if not file.exists() or sha256_file(file) != shard["sha256"]:
+                break
+            good.append(shard)
+        manifest["shards"] = good
+    else:
+        plan.out.mkdir(parents=True, exist_ok=True)
+        manifest = {**source, "env_config": plan.config, "cameras": list(plan.config["cameras"]),
+                    "rendered_from": origin, "git_sha": git_sha(), "created": _now(), "shards": []}
+    for stale in plan.out.glob("*.tmp"):
+        stale.unlink()
+    (plan.out / STATS).unlink(missing_ok=True)
+    _update_counts(manifest, status="in_progress")
+    write_json_atomic(path, manifest)
+    return manifest
+
+
+def _update_counts(manifest: dict[str, Any], status: str) -> None:
+    shards = manifest["shards"]
+    manifest["counts"] = {"attempted": shards[-1]["attempts"][1] if shards else 0,
+                          "kept": sum(s["episodes"] for s in shards),
+                          "failed": sum(s["failed"] for s in shards)}
+    manifest["next_attempt"] = manifest["counts"]["attempted"]
+    manifest["status"] = status
+    manifest.pop("status_reason", None)
+    manifest["updated"] = _now()
+
+
+def _render_shard(plan: RenderPlan, manifest: dict[str, Any], shard: dict[str, Any], task, pool_size: int,
+                  bar) -> None:
+    """Render one source shard's episodes (a bounded number in flight) and write them as one shard."""
+    import ray
+
+    env_args = {"env_name": plan.source.env_id, "type": manifest["format"], "env_kwargs": plan.config}
+    out = ShardFile(plan.out / shard["file"], env_args)
+    pending: deque = deque()  # oldest first: episodes are written in the source's order
+    with h5py.File(plan.source.directory / shard["file"], "r") as f:  # (an error leaves only a .tmp file)
+        data = f["data"]
+        for key in demo_keys(data):
+            episode = read_episode(data[key], images=False)
+            ref = task(plan.source.env_id, plan.config, episode.seed, episode.sim_states, episode.states)
+            pending.append((int(key.split("_", 1)[1]), episode, ref))
+            if len(pending) >= pool_size * IN_FLIGHT_PER_WORKER:
+                _commit(out, pending.popleft(), bar, ray)
+        while pending:
+            _commit(out, pending.popleft(), bar, ray)
+    digest = out.close()
+    manifest["shards"].append({**shard, "sha256": digest})
+    _update_counts(manifest, status="in_progress")
+    write_json_atomic(plan.out / MANIFEST, manifest)
+
+
+def _commit(out: ShardFile, item, bar, ray) -> None:
+    k, episode, ref = item
+    images, error, first_bad = ray.get(ref)
+    if first_bad is not None:
+        raise DatasetError(
+            f"demo_{k} (seed {episode.seed}): from step {first_bad} its simulator states give "
+            f"proprioception {error:.3g} away from the recorded obs/state (> {STATE_ATOL:g}); the frames "
+            "would not show what was recorded. Check the env's set_sim_state and that its code matches "
+            "the source's git_sha")
+    out.add(k, dataclasses.replace(episode, images=images))
+    bar.update(1)
+
+
+def _finish(plan: RenderPlan, manifest: dict[str, Any]) -> None:
+    """Stats are the source's (same states and actions); the status is the source's once all is written."""
+    shutil.copyfile(plan.source.directory / STATS, plan.out / STATS)
+    _update_counts(manifest, status=plan.source.manifest["status"])
+    if "status_reason" in plan.source.manifest:
+        manifest["status_reason"] = plan.source.manifest["status_reason"]
+    write_json_atomic(plan.out / MANIFEST, manifest)
+
+
+def _remote_task(pool_size: int):
+    import ray
+
+    import cluster
+
+    threads = cluster.render_threads_per_worker(pool_size, ray.cluster_resources().get("CPU", 1))
+    # max_retries: a worker that dies (OOM, segfault) has its episode re-rendered; the result
+    # depends only on the arguments, so a re-run gives the same frames.
+    remote = ray.remote(num_cpus=1, max_retries=3)(render_episode)
+    return lambda *args: remote.remote(*args, render_threads=threads)
+
+
+_ENVS: dict[str, Any] = {}  # per worker process: envs are reused across the episodes it renders
+
+
+def render_episode(env_id: str, config: dict[str, Any], seed: int, sim_states: np.ndarray, states: np.ndarray,
+                   render_threads: int | None = None) -> tuple[dict[str, np.ndarray], float, int | None]:
+    """Frames of every camera at every step, the largest proprioception error and its first step
+    beyond STATE_ATOL (None: the states reproduce the episode). Runs on a Ray worker."""
+    if render_threads is not None and not _ENVS:
+        os.environ.setdefault("LP_NUM_THREADS", str(render_threads))  # read when the first GL context is made
+    import envs
+
+    envs.load_all()
+    key = env_id + json.dumps(config, sort_keys=True)
+    env = _ENVS.get(key)
+    if env is None:
+        for old in _ENVS.values():
+            old.close()
+        _ENVS.clear()
+        env = _ENVS[key] = envs.make(env_id, **config)
+    frames: dict[str, list[np.ndarray]] = {c: [] for c in env.cameras}
+    error, first_bad = 0.0, None
+    for t, obs in enumerate(rerender_steps(env, seed, sim_states)):
+        step_error = float(np.max(np.abs(obs["state"] - states[t])))
+        error = max(error, step_error)
+        if first_bad is None and not step_error <= STATE_ATOL:
+            first_bad = t
+        for cam, frame in obs["images"].items():
+            frames[cam].append(frame)
+    return {c: np.stack(v) for c, v in frames.items()}, error, first_bad
