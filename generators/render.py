@@ -1,14 +1,15 @@
 """Give a dataset images (or other ones) from its simulator states, on Ray workers.
 
 What robomimic's `dataset_states_to_obs.py` does for its datasets: generation can run state-only,
-without the rendering that is most of an image run's cost, and the cameras and resolution a training run needs are chosen afterwards. Each
-episode is re-rendered on a worker as `farm replay --rerender` does (reset with its seed, restore
-each step's recorded state, observe), and the driver writes shards that mirror the source's one for
-one (same episodes, seeds and attempt ranges), so the result is the dataset that a run with cameras
-on and the same seeds would have written: on the shipped families the re-rendered pixels equal the
-stored ones. An episode whose states do not reproduce its recorded proprioception stops the run,
-naming it, and the output stays marked unfinished. A run resumes: an output shard counts once its
-file matches the sha256 its manifest lists.
+without the rendering that is most of an image run's cost, and the cameras and resolution a
+training run needs are chosen afterwards. Each episode is re-rendered on a worker as
+`farm replay --rerender` does (reset with its seed, restore each step's recorded state, observe),
+and the driver writes shards that mirror the source's one for one (same episodes, seeds and attempt
+ranges), so the result is the dataset that a run with cameras on and the same seeds would have
+written: on the shipped families the re-rendered pixels equal the stored ones. An episode whose
+states do not reproduce its recorded proprioception stops the run, naming it, and the output stays
+marked unfinished. A run resumes: an output shard counts once its file matches the sha256 its
+manifest lists.
 """
 from __future__ import annotations
 
@@ -60,14 +61,15 @@ class RenderSummary:
 
 
 def plan_render(source: str | os.PathLike, out: str | os.PathLike, *, image_size: int | None = None,
-                cameras: list[str] | None = None) -> RenderPlan:
-    """Check the source (it must pass `farm verify`) and the render settings."""
+                cameras: list[str] | None = None, allow_incomplete: bool = False) -> RenderPlan:
+    """Check the source (it must pass `farm verify`; with `allow_incomplete`, an unfinished one may)
+    and the render settings."""
     from generators.verify import verify_dataset
 
     source, out = Path(source), Path(out)
     if out.resolve() == source.resolve():
         raise ValueError(f"--out {out} is the source dataset itself; render into a new directory")
-    problems = verify_dataset(source).problems
+    problems = [p for p in verify_dataset(source).problems if not (allow_incomplete and "status is" in p)]
     if problems:
         raise DatasetError(f"{source} fails `farm verify`: {problems[0]}")
     dataset = FarmDataset(source)

@@ -91,3 +91,20 @@ def test_bad_arguments_fail_before_ray_starts(reach_state_only, tmp_path):
     with pytest.raises(DatasetError, match="fails `farm verify`"):
         plan_render(broken, tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+def test_an_unfinished_source_is_refused_unless_allowed_and_keeps_its_status(ray_local, reach_state_only,
+                                                                              tmp_path):
+    source = tmp_path / DIRNAME
+    shutil.copytree(reach_state_only, source)
+    manifest = json.loads((source / MANIFEST).read_text())
+    manifest["status"] = "incomplete"
+    manifest["status_reason"] = "only 2 of 3 episodes succeeded in 4 attempts"
+    (source / MANIFEST).write_text(json.dumps(manifest))
+    out = tmp_path / "rendered"
+    with pytest.raises(DatasetError, match="status is 'incomplete'"):
+        plan_render(source, out)
+    assert main(["render", str(source), "--out", str(out), "--image-size", "16", "--allow-incomplete"]) == 0
+    rendered = json.loads((out / MANIFEST).read_text())
+    assert (rendered["status"], rendered["status_reason"]) == ("incomplete", manifest["status_reason"])
+    assert rendered["counts"] == manifest["counts"]

@@ -20,6 +20,8 @@ def add_arguments(parser) -> None:
                         help="cameras of the embodiment (default: the source's, or all)")
     parser.add_argument("--workers", type=int, default=2, help="Ray workers rendering at once (default 2)")
     parser.add_argument("--address", help="Ray cluster address (default: a local Ray)")
+    parser.add_argument("--allow-incomplete", action="store_true",
+                        help="render unfinished datasets too (the output keeps their status)")
 
 
 def run(args) -> int:
@@ -33,7 +35,7 @@ def run(args) -> int:
     single = len(sources) == 1 and sources[0] == args.source
     # Every dataset is checked (source verified, cameras and size valid) before Ray starts.
     plans = [plan_render(s, args.out if single else args.out / s.name, image_size=args.image_size,
-                         cameras=args.cameras) for s in sources]
+                         cameras=args.cameras, allow_incomplete=args.allow_incomplete) for s in sources]
     start = time.perf_counter()
     with ray_session(args.address, args.workers):
         for plan in plans:
@@ -42,9 +44,11 @@ def run(args) -> int:
             cams = ", ".join(plan.config["cameras"])
             print(f"{plan.source.env_id}: {summary.episodes} episode(s) rendered, {cams} at "
                   f"{plan.config['image_size']} px -> {plan.out}{kept}", file=sys.stderr)
-    bad = [r for r in (verify_dataset(p.out) for p in plans) if not r.ok]
-    for r in bad:
-        print(f"FAIL  {r.directory}: {r.problems[0]}", file=sys.stderr)
+    reports = [verify_dataset(p.out) for p in plans]
+    bad = [(r, problems) for r in reports
+           if (problems := [p for p in r.problems if not (args.allow_incomplete and "status is" in p)])]
+    for r, problems in bad:
+        print(f"FAIL  {r.directory}: {problems[0]}", file=sys.stderr)
     print(f"rendered {len(plans) - len(bad)} of {len(plans)} dataset(s) into {args.out} in "
           f"{time.perf_counter() - start:.1f} s; check with `farm verify {args.out}`")
     return 1 if bad else 0
