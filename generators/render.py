@@ -166,7 +166,13 @@ def _render_shard(plan: RenderPlan, manifest: dict[str, Any], shard: dict[str, A
 
 def _commit(out: ShardFile, item, bar, ray) -> None:
     k, episode, ref = item
-    images, error, first_bad = ray.get(ref)
+    try:
+        images, error, first_bad = ray.get(ref)
+    except ray.exceptions.RayTaskError as exc:  # the env raised on the worker: name the episode and the cause
+        cause = exc.cause if isinstance(exc.cause, BaseException) else exc
+        first = (str(cause).strip().splitlines() or [""])[0]
+        raise DatasetError(f"demo_{k} (seed {episode.seed}): re-rendering failed on a worker: "
+                           f"{type(cause).__name__}: {first}") from exc
     if first_bad is not None:
         raise DatasetError(
             f"demo_{k} (seed {episode.seed}): from step {first_bad} its simulator states give "

@@ -108,3 +108,20 @@ def test_an_unfinished_source_is_refused_unless_allowed_and_keeps_its_status(ray
     rendered = json.loads((out / MANIFEST).read_text())
     assert (rendered["status"], rendered["status_reason"]) == ("incomplete", manifest["status_reason"])
     assert rendered["counts"] == manifest["counts"]
+
+
+def test_an_episode_the_env_cannot_restore_is_named_with_the_cause(ray_local, reach_state_only, tmp_path):
+    """A worker-side error (simulator states one entry short) comes back as one line naming the episode."""
+    source = tmp_path / DIRNAME
+    shutil.copytree(reach_state_only, source)
+    manifest = json.loads((source / MANIFEST).read_text())
+    shard = source / manifest["shards"][0]["file"]
+    with h5py.File(shard, "r+") as f:
+        short = f["data/demo_0/states"][:, :-1]
+        del f["data/demo_0/states"]
+        f["data/demo_0/states"] = short
+    manifest["shards"][0]["sha256"] = sha256_file(shard)
+    (source / MANIFEST).write_text(json.dumps(manifest))
+    error = r"demo_0 \(seed 0\): re-rendering failed on a worker: ValueError: .*sim state has shape"
+    with pytest.raises(DatasetError, match=error):
+        render_dataset(plan_render(source, tmp_path / "out", image_size=16), 2, progress=False)
