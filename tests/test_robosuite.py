@@ -115,13 +115,21 @@ def test_lift_expert_succeeds(env_id):
 # at the edge of the arm's reach; the nut turned to put its handle nearer the base and lowered only
 # while centred fits.
 def _nut_assembly_seed_0(robot):
-    """Run `robot`'s NutAssemblySquare expert on seed 0: (expert, result, nut position, peg position)."""
+    """Run `robot`'s NutAssemblySquare expert on seed 0: (expert, result, nut position, peg top centre)."""
+    return _nut_assembly_seed(0, robot)
+
+
+def _nut_assembly_seed(seed, robot):
+    """Run `robot`'s NutAssemblySquare expert on `seed`: (expert, result, nut position, peg top centre)."""
     env_id = f"robosuite/{robot}/NutAssemblySquare"
     env = envs.make(env_id, render_images=False)
     expert = expert_for(env_id)
-    _, result = rollout(env, expert, 0, record=False)
+    _, result = rollout(env, expert, seed, record=False)
     rs = env.unwrapped.rs
     nut, peg = (rs.sim.data.body_xpos[i].copy() for i in (rs.obj_body_id["SquareNut"], rs.peg1_body_id))
+    # The episode ends the step robosuite counts the fit, the nut maybe still sliding down the peg:
+    # below the peg's top, the peg is through its hole.
+    peg[2] += rs.sim.model.geom_size[rs.sim.model.body_geomadr[rs.peg1_body_id]][2]
     env.close()
     return expert, result, nut, peg
 
@@ -140,6 +148,17 @@ def test_nut_assembly_expert_grips_jacos_nut_by_its_frame():
     expert, result, nut, peg = _nut_assembly_seed_0("jaco")
     assert expert.grips_frame() and [p.name for p in expert.phases[:2]] == ["preshape", "approach"]
     assert result.success, f"seed 0: {result.reason} after {result.steps} steps"
+    assert np.abs(nut[:2] - peg[:2]).max() < 0.01 and nut[2] < peg[2], f"nut at {nut}, peg at {peg}"
+
+
+# iiwa seed 8 failed with the grasp height cleared for the fingertips as they hang open: Robotiq 140's
+# tips swing 7 mm further down while closing, pressed on the table and the fingers stalled 10 cm
+# apart, then closed in the air during the lift. Cleared for their closed depth, they pinch the handle.
+def test_nut_assembly_expert_clears_the_table_for_closed_fingertips():
+    expert, result, nut, peg = _nut_assembly_seed(8, "iiwa")
+    # Open, they hang 3.6 cm below the pads.
+    assert expert.closed_tip_depth > 0.04, f"closed fingertip depth {expert.closed_tip_depth}"
+    assert result.success, f"seed 8: {result.reason} after {result.steps} steps"
     assert np.abs(nut[:2] - peg[:2]).max() < 0.01 and nut[2] < peg[2], f"nut at {nut}, peg at {peg}"
 
 

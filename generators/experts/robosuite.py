@@ -106,13 +106,55 @@ class ArmGeometry:
         From each finger geom's bounding box: IIWA's Robotiq 140 fingertips reach 4 cm below the pad
         centre, Jaco's curled fingers 3 cm, the parallel grippers about 2 cm.
         """
-        model, data = self.sim.model._model, self.sim.data._data
+        return self._finger_depth(self.sim.data._data)
+
+    def _finger_depth(self, data) -> float:
+        model = self.sim.model._model
         lowest = np.inf
         for g in self._fingers:
             rot = data.geom_xmat[g].reshape(3, 3)
             centre = data.geom_xpos[g] + rot @ model.geom_aabb[g, :3]
             lowest = min(lowest, centre[2] - np.abs(rot[2]) @ model.geom_aabb[g, 3:])
-        return float(self.pad_centre()[2] - lowest)
+        pads = np.mean([np.mean([data.geom_xpos[g] for g in ids], axis=0) for ids in self._pads], axis=0)
+        return float(pads[2] - lowest)
+
+    def _pad_gap(self, data) -> float:
+        left, right = (np.mean([data.geom_xpos[g] for g in ids], axis=0) for ids in self._pads)
+        return float(np.linalg.norm(left - right))
+
+    def closing_stroke_depth(self, steps: int = 400) -> float:
+        """Deepest (m) the fingers' lowest point hangs below the pad centre while they close from
+        where they are to shut, measured in a scratch copy of the sim with the arm held still.
+
+        A linkage's fingertips swing down as it closes: Robotiq 140's hang 3.6 cm below the pads
+        fully open and 4.25 cm closed on a 3.2 cm handle (Robotiq 85's 3.5-3.9 mm further, Jaco's
+        1 mm, the sliding parallel fingers not at all). Each finger actuator is driven to either
+        end of its range; the ends that bring the pads closest together close the gripper.
+        """
+        import itertools
+
+        import mujoco
+
+        model, live = self.sim.model._model, self.sim.data._data
+        actuators = [self.sim.model.actuator_name2id(n) for n in self.env.gripper.actuators]
+        robot = self.env.robot
+        arm_qpos, arm_dofs = list(robot._ref_joint_pos_indexes), list(robot._ref_joint_vel_indexes)
+        best = (np.inf, 0.0)
+        for ends in itertools.product((0, 1), repeat=len(actuators)):
+            data = mujoco.MjData(model)
+            data.qpos[:], data.qvel[:] = live.qpos, 0.0
+            data.ctrl[:] = 0.0
+            held = data.qpos[arm_qpos].copy()
+            deepest = 0.0
+            for _ in range(steps):
+                data.ctrl[actuators] = model.actuator_ctrlrange[actuators, list(ends)]
+                mujoco.mj_step(model, data)
+                data.qpos[arm_qpos], data.qvel[arm_dofs] = held, 0.0
+                deepest = max(deepest, self._finger_depth(data))
+            gap = self._pad_gap(data)
+            if gap < best[0]:
+                best = (gap, deepest)
+        return float(best[1])
 
     def closing_direction(self) -> np.ndarray:
         """The world direction the fingers close along, now."""
@@ -415,6 +457,8 @@ class NutAssemblySquareExpert(StackExpert):
     # their lowest point is this far above the table: IIWA's and Jaco's would otherwise stub on it,
     # stop closing short of the handle and catch it by its edge.
     tip_clearance = 0.001
+    # Tips that swing further down than this while closing are cleared for their closed depth.
+    tip_swing_slack = 0.002
     # The nut goes down only while its centre is this close over the peg's (the 4.6 cm hole leaves the
     # 3.2 cm peg 7 mm a side when square, less when the nut is tilted or a little turned).
     lower_align_tol = 0.003
@@ -437,11 +481,18 @@ class NutAssemblySquareExpert(StackExpert):
         self.grasp_rot = self.grasp_rotation(nut)
         self._nut_goal_rot = None
         self._grip_local = self.grip_point(nut, handle)
+        # The tips' depth once closed, not only now: IIWA's swing 7 mm further down while closing,
+        # pressed on the table, and the fingers stalled open (5 of its 8 failures). A swing within
+        # `tip_swing_slack` is left to the live depth (Jaco's 1 mm: counted, Jaco fitted 21/50, not 28).
+        closed = self.arm.closing_stroke_depth()
+        swings = closed - self.arm.finger_depth_below_pads() > self.tip_swing_slack
+        self.closed_tip_depth = closed if swings else 0.0
 
         def grip_target(dz):
             def target():
                 pads = self.body_pos(nut) + self.body_rot(nut) @ self._grip_local + [0, 0, self.grip_above]
-                clear = table_z + self.arm.finger_depth_below_pads() + self.tip_clearance
+                depth = max(self.arm.finger_depth_below_pads(), self.closed_tip_depth)
+                clear = table_z + depth + self.tip_clearance
                 pads[2] = max(pads[2], clear) + dz
                 return self.arm.site_target_for_pads(pads, self.grasp_rot)
 
