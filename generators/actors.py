@@ -97,6 +97,13 @@ class SimulatorWorker:
         """Run `jobs` one after another in this call; one outcome per job, in the same order."""
         return [self.run_episode(job) for job in jobs]
 
+    def render_states(self, env_id: str, config: dict[str, Any], seed: int, sim_states, states):
+        """An episode re-rendered from its recorded simulator states (`farm render`): frames of every
+        camera at every step, and how well the states reproduce the recorded proprioception."""
+        from generators.render import rerender_episode
+
+        return rerender_episode(self._env(env_id, config), seed, sim_states, states)
+
     def render_threads(self) -> str | None:
         """$LP_NUM_THREADS of this worker: llvmpipe threads per frame (None: Mesa's default, 1 per core)."""
         return os.environ.get("LP_NUM_THREADS")
@@ -107,18 +114,25 @@ class SimulatorWorker:
             self._discard(key)
 
     def _env_and_expert(self, job: EpisodeJob):
-        key = job.env_key
+        env = self._env(job.env_id, job.config)
+        if self._open[job.env_key][1] is None:  # opened for rendering, which needs no expert
+            from generators.experts.base import expert_for
+
+            self._open[job.env_key] = (env, expert_for(job.env_id))
+        return self._open[job.env_key]
+
+    def _env(self, env_id: str, config: dict[str, Any]):
+        """The open env of `env_id` with `config` (made, closing the least recently used, if needed)."""
+        key = EpisodeJob(env_id, config, 0).env_key
         if key in self._open:
             self._open.move_to_end(key)
-            return self._open[key]
+            return self._open[key][0]
         import envs
-        from generators.experts.base import expert_for
 
         while len(self._open) >= self.cache_size:
             self._discard(next(iter(self._open)))
-        env = envs.make(job.env_id, **job.config)
-        self._open[key] = (env, expert_for(job.env_id))
-        return self._open[key]
+        self._open[key] = (envs.make(env_id, **config), None)
+        return self._open[key][0]
 
     def _discard(self, key: str) -> None:
         pair = self._open.pop(key, None)

@@ -21,7 +21,7 @@ import sys
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import h5py
 import numpy as np
@@ -41,7 +41,9 @@ from generators.dataset import (
 )
 from generators.replay import STATE_ATOL, render_config, rerender_steps
 
-IN_FLIGHT_PER_WORKER = 2
+# Finished episodes held while an earlier one still renders, per worker: bounds the driver's memory.
+BUFFERED_PER_WORKER = 4
+MAX_DEATHS = 3  # worker deaths one episode may cause before the run stops, naming it
 
 
 @dataclass
@@ -76,9 +78,15 @@ def plan_render(source: str | os.PathLike, out: str | os.PathLike, *, image_size
     return RenderPlan(dataset, out, render_config(dataset, image_size, cameras))
 
 
-def render_dataset(plan: RenderPlan, pool_size: int, *, progress: bool = True) -> RenderSummary:
-    """Render every episode of `plan.source` into `plan.out` on Ray (connected by the caller)."""
+def render_dataset(plan: RenderPlan, pool_size: int, *, progress: bool = True,
+                   on_pool: Callable[[Any], None] | None = None,
+                   on_commit: Callable[[int], None] | None = None) -> RenderSummary:
+    """Render every episode of `plan.source` into `plan.out` on `pool_size` simulator workers (Ray
+    actors, connected by the caller; made for this call and closed after it). For tests:
+    `on_pool(pool)` runs once the workers exist, `on_commit(demo_index)` after each written episode."""
     from tqdm import tqdm
+
+    from generators.scheduling import WorkerPool
 
     manifest = _open_output(plan)
     done = {s["file"] for s in manifest["shards"]}
@@ -87,14 +95,24 @@ def render_dataset(plan: RenderPlan, pool_size: int, *, progress: bool = True) -
     total = sum(s["episodes"] for s in todo)
     bar = tqdm(total=total, desc=f"render {plan.source.env_id}", unit="ep", file=sys.stderr,
                disable=not (progress and sys.stderr.isatty()), dynamic_ncols=True)
-    task = _remote_task(pool_size)
     rendered = 0
+    pool = WorkerPool(pool_size) if todo else None
     try:
+        if pool is not None and on_pool is not None:
+            on_pool(pool)
         for shard in todo:
-            _render_shard(plan, manifest, shard, task, pool_size, bar)
+            renderer = _Renderer(pool, plan.source.env_id, plan.config)
+            _render_shard(plan, manifest, shard, renderer, bar, on_commit)
             rendered += shard["episodes"]
+    except KeyboardInterrupt:
+        if pool is not None:
+            pool.close(graceful=False)  # nobody waits for the episodes in flight
+            pool = None
+        raise
     finally:
         bar.close()
+        if pool is not None:
+            pool.close()
     _finish(plan, manifest)
     return RenderSummary(plan.out, rendered, kept)
 
@@ -140,39 +158,85 @@ def _update_counts(manifest: dict[str, Any], status: str) -> None:
     manifest["updated"] = _now()
 
 
-def _render_shard(plan: RenderPlan, manifest: dict[str, Any], shard: dict[str, Any], task, pool_size: int,
-                  bar) -> None:
-    """Render one source shard's episodes (a bounded number in flight) and write them as one shard."""
-    import ray
-
+def _render_shard(plan: RenderPlan, manifest: dict[str, Any], shard: dict[str, Any], renderer: _Renderer,
+                  bar, on_commit=None) -> None:
+    """Render one source shard's episodes, one per worker at a time (the next starts as soon as a
+    worker is free), and write them, in the source's order, as one shard."""
     env_args = {"env_name": plan.source.env_id, "type": manifest["format"], "env_kwargs": plan.config}
     out = ShardFile(plan.out / shard["file"], env_args)
-    pending: deque = deque()  # oldest first: episodes are written in the source's order
     with h5py.File(plan.source.directory / shard["file"], "r") as f:  # (an error leaves only a .tmp file)
         data = f["data"]
-        for key in demo_keys(data):
-            episode = read_episode(data[key], images=False)
-            ref = task(plan.source.env_id, plan.config, episode.seed, episode.sim_states, episode.states)
-            pending.append((int(key.split("_", 1)[1]), episode, ref))
-            if len(pending) >= pool_size * IN_FLIGHT_PER_WORKER:
-                _commit(out, pending.popleft(), bar, ray)
-        while pending:
-            _commit(out, pending.popleft(), bar, ray)
+        waiting = deque(demo_keys(data))
+        order = [int(key.split("_", 1)[1]) for key in waiting]
+        finished: dict[int, tuple] = {}  # demo index -> (index, episode, result), until its turn
+        room = len(renderer.pool) * BUFFERED_PER_WORKER
+        for k in order:
+            while k not in finished:
+                while waiting and renderer.free_slots() and len(finished) < room:
+                    key = waiting.popleft()
+                    renderer.submit(renderer.free_slots()[0], int(key.split("_", 1)[1]),
+                                    read_episode(data[key], images=False))
+                result = renderer.wait_one()
+                if result is not None:
+                    finished[result[0]] = result
+            _commit(out, finished.pop(k), bar)
+            if on_commit is not None:
+                on_commit(k)
     digest = out.close()
     manifest["shards"].append({**shard, "sha256": digest})
     _update_counts(manifest, status="in_progress")
     write_json_atomic(plan.out / MANIFEST, manifest)
 
 
-def _commit(out: ShardFile, item, bar, ray) -> None:
-    k, episode, ref = item
-    try:
-        images, error, first_bad = ray.get(ref)
-    except ray.exceptions.RayTaskError as exc:  # the env raised on the worker: name the episode and the cause
-        cause = exc.cause if isinstance(exc.cause, BaseException) else exc
-        first = (str(cause).strip().splitlines() or [""])[0]
-        raise DatasetError(f"demo_{k} (seed {episode.seed}): re-rendering failed on a worker: "
-                           f"{type(cause).__name__}: {first}") from exc
+class _Renderer:
+    """Episodes to the pool's workers, one call per worker at a time. A worker that dies (OOM,
+    segfault) is replaced and its episode re-rendered (the frames depend only on the states), at most
+    MAX_DEATHS times per episode."""
+
+    def __init__(self, pool, env_id: str, config: dict[str, Any]):
+        self.pool, self.env_id, self.config = pool, env_id, config
+        self.running: dict[Any, tuple] = {}  # ref -> (slot, generation, demo index, episode)
+        self.deaths: dict[int, int] = {}
+
+    def free_slots(self) -> list[int]:
+        busy = {slot for slot, *_ in self.running.values()}
+        return [slot for slot in range(len(self.pool)) if slot not in busy]
+
+    def submit(self, slot: int, k: int, episode) -> None:
+        ref = self.pool.actors[slot].render_states.remote(self.env_id, self.config, episode.seed,
+                                                           episode.sim_states, episode.states)
+        self.running[ref] = (slot, self.pool.generations[slot], k, episode)
+
+    def wait_one(self) -> tuple | None:
+        """The next finished episode as (index, episode, result), or None when its worker died (it is
+        re-rendered on a fresh one)."""
+        import ray
+        from ray.exceptions import RayActorError, RayTaskError
+
+        (ref,), _ = ray.wait(list(self.running), num_returns=1)
+        slot, generation, k, episode = self.running.pop(ref)
+        try:
+            return k, episode, ray.get(ref)
+        except RayActorError as exc:
+            deaths = self.deaths[k] = self.deaths.get(k, 0) + 1
+            if deaths > MAX_DEATHS:
+                raise DatasetError(f"demo_{k} (seed {episode.seed}): its worker died {deaths} times "
+                                   f"re-rendering it (last: {type(exc).__name__}); see the Ray worker logs "
+                                   "under /tmp/ray/session_latest/logs") from exc
+            if generation == self.pool.generations[slot]:
+                print(f"worker {slot} died; replacing it and re-rendering demo_{k}", file=sys.stderr)
+                self.pool.replace(slot)
+            self.submit(slot, k, episode)
+            return None
+        except RayTaskError as exc:  # the env raised on the worker: name the episode and the cause
+            cause = exc.cause if isinstance(exc.cause, BaseException) else exc
+            first = (str(cause).strip().splitlines() or [""])[0]
+            raise DatasetError(f"demo_{k} (seed {episode.seed}): re-rendering failed on a worker: "
+                               f"{type(cause).__name__}: {first}") from exc
+
+
+def _commit(out: ShardFile, item: tuple, bar) -> None:
+    k, episode, (images, error, first_bad) = item
     if first_bad is not None:
         raise DatasetError(
             f"demo_{k} (seed {episode.seed}): from step {first_bad} its simulator states give "
@@ -192,37 +256,10 @@ def _finish(plan: RenderPlan, manifest: dict[str, Any]) -> None:
     write_json_atomic(plan.out / MANIFEST, manifest)
 
 
-def _remote_task(pool_size: int):
-    import ray
-
-    import cluster
-
-    threads = cluster.render_threads_per_worker(pool_size, ray.cluster_resources().get("CPU", 1))
-    # max_retries: a worker that dies (OOM, segfault) has its episode re-rendered; the result
-    # depends only on the arguments, so a re-run gives the same frames.
-    remote = ray.remote(num_cpus=1, max_retries=3)(render_episode)
-    return lambda *args: remote.remote(*args, render_threads=threads)
-
-
-_ENVS: dict[str, Any] = {}  # per worker process: envs are reused across the episodes it renders
-
-
-def render_episode(env_id: str, config: dict[str, Any], seed: int, sim_states: np.ndarray, states: np.ndarray,
-                   render_threads: int | None = None) -> tuple[dict[str, np.ndarray], float, int | None]:
-    """Frames of every camera at every step, the largest proprioception error and its first step
-    beyond STATE_ATOL (None: the states reproduce the episode). Runs on a Ray worker."""
-    if render_threads is not None and not _ENVS:
-        os.environ.setdefault("LP_NUM_THREADS", str(render_threads))  # read when the first GL context is made
-    import envs
-
-    envs.load_all()
-    key = env_id + json.dumps(config, sort_keys=True)
-    env = _ENVS.get(key)
-    if env is None:
-        for old in _ENVS.values():
-            old.close()
-        _ENVS.clear()
-        env = _ENVS[key] = envs.make(env_id, **config)
+def rerender_episode(env, seed: int, sim_states: np.ndarray, states: np.ndarray
+                     ) -> tuple[dict[str, np.ndarray], float, int | None]:
+    """Frames of every camera of `env` at every recorded step, the largest proprioception error and
+    the first step beyond STATE_ATOL (None: the states reproduce the episode)."""
     frames: dict[str, list[np.ndarray]] = {c: [] for c in env.cameras}
     error, first_bad = 0.0, None
     for t, obs in enumerate(rerender_steps(env, seed, sim_states)):

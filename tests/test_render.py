@@ -1,7 +1,9 @@
 """`farm render`: a state-only dataset re-rendered on real Ray workers into the dataset a camera run
 would have written; resume after a damaged shard; states that do not reproduce stop the run."""
 import json
+import os
 import shutil
+import signal
 
 import h5py
 import numpy as np
@@ -125,3 +127,36 @@ def test_an_episode_the_env_cannot_restore_is_named_with_the_cause(ray_local, re
     error = r"demo_0 \(seed 0\): re-rendering failed on a worker: ValueError: .*sim state has shape"
     with pytest.raises(DatasetError, match=error):
         render_dataset(plan_render(source, tmp_path / "out", image_size=16), 2, progress=False)
+
+
+def test_a_killed_worker_loses_and_duplicates_nothing(ray_local, reach_state_only, tmp_path):
+    """Worker 0 is stopped before its first episode and killed (SIGKILL, as `kill -9`) a second later,
+    while that episode waits on it: it is re-rendered on a fresh worker, and the dataset is the same."""
+    import threading
+
+    reference = tmp_path / "reference"
+    render_dataset(plan_render(reach_state_only, reference, image_size=16), 2, progress=False)
+    pids, timers = [], []
+
+    def kill(pid):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:  # already gone
+            pass
+
+    def stop_then_kill(pool):
+        pids.extend(pool.pids())
+        os.kill(pids[0], signal.SIGSTOP)
+        timers.append(threading.Timer(1.0, kill, (pids[0],)))
+        timers[0].start()
+
+    out = tmp_path / "rendered"
+    try:
+        render_dataset(plan_render(reach_state_only, out, image_size=16), 2, progress=False,
+                       on_pool=stop_then_kill)
+    finally:
+        for timer in timers:
+            timer.join()
+    assert pids and not os.path.exists(f"/proc/{pids[0]}")
+    assert verify_dataset(out).ok
+    _same_episodes(out, reference)
