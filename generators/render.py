@@ -80,10 +80,11 @@ def plan_render(source: str | os.PathLike, out: str | os.PathLike, *, image_size
 
 def render_dataset(plan: RenderPlan, pool_size: int, *, progress: bool = True,
                    on_pool: Callable[[Any], None] | None = None,
-                   on_commit: Callable[[int], None] | None = None) -> RenderSummary:
+                   on_commit: Callable[[int], None] | None = None, pool=None) -> RenderSummary:
     """Render every episode of `plan.source` into `plan.out` on `pool_size` simulator workers (Ray
-    actors, connected by the caller; made for this call and closed after it). For tests:
-    `on_pool(pool)` runs once the workers exist, `on_commit(demo_index)` after each written episode."""
+    actors, connected by the caller; made for this call and closed after it, unless `pool`, an
+    existing WorkerPool, is given: it is used and kept open). For tests: `on_pool(pool)` runs once
+    the workers exist, `on_commit(demo_index)` after each written episode."""
     from tqdm import tqdm
 
     from generators.scheduling import WorkerPool
@@ -96,7 +97,9 @@ def render_dataset(plan: RenderPlan, pool_size: int, *, progress: bool = True,
     bar = tqdm(total=total, desc=f"render {plan.source.env_id}", unit="ep", file=sys.stderr,
                disable=not (progress and sys.stderr.isatty()), dynamic_ncols=True)
     rendered = 0
-    pool = WorkerPool(pool_size) if todo else None
+    owned = pool is None
+    if owned:
+        pool = WorkerPool(pool_size) if todo else None
     try:
         if pool is not None and on_pool is not None:
             on_pool(pool)
@@ -105,13 +108,13 @@ def render_dataset(plan: RenderPlan, pool_size: int, *, progress: bool = True,
             _render_shard(plan, manifest, shard, renderer, bar, on_commit)
             rendered += shard["episodes"]
     except KeyboardInterrupt:
-        if pool is not None:
+        if owned and pool is not None:
             pool.close(graceful=False)  # nobody waits for the episodes in flight
             pool = None
         raise
     finally:
         bar.close()
-        if pool is not None:
+        if owned and pool is not None:
             pool.close()
     _finish(plan, manifest)
     return RenderSummary(plan.out, rendered, kept)
