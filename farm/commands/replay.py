@@ -12,7 +12,7 @@ HELP = ("write an mp4 per episode and a filmstrip PNG of a dataset, from its ima
 
 def add_arguments(parser) -> None:
     parser.add_argument("directory", type=Path, help="one dataset directory (it holds manifest.json)")
-    parser.add_argument("--episodes", type=int, nargs="+", default=[0, 1, 2],
+    parser.add_argument("--episodes", type=int, nargs="+",
                         help="episode indices, in the dataset's order (default: 0 1 2, those that exist)")
     parser.add_argument("--out", type=Path, help="output directory (default: out/replay/<dataset dir name>)")
     parser.add_argument("--rerender", action="store_true",
@@ -31,7 +31,7 @@ def run(args) -> int:
         found = find_datasets(args.directory)  # names what is there, or says nothing is
         raise ValueError(f"{args.directory} holds {len(found)} datasets; name one, "
                          f"e.g. `farm replay {found[0]}`")
-    if args.episodes == [0, 1, 2]:  # the default: as many of the first three as there are
+    if args.episodes is None:  # the default: as many of the first three as there are
         args.episodes = list(range(min(3, len(FarmDataset(args.directory))))) or [0]
     out = args.out or Path("out") / "replay" / args.directory.resolve().name
     plan = plan_replay(args.directory, args.episodes, out, rerender=args.rerender, image_size=args.image_size,
