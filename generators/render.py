@@ -18,6 +18,7 @@ import json
 import os
 import shutil
 import sys
+import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -96,7 +97,7 @@ def render_dataset(plan: RenderPlan, pool_size: int, *, progress: bool = True,
     total = sum(s["episodes"] for s in todo)
     bar = tqdm(total=total, desc=f"render {plan.source.env_id}", unit="ep", file=sys.stderr,
                disable=not (progress and sys.stderr.isatty()), dynamic_ncols=True)
-    rendered = 0
+    rendered, start, log = 0, time.perf_counter(), progress and not sys.stderr.isatty()
     owned = pool is None
     if owned:
         pool = WorkerPool(pool_size) if todo else None
@@ -107,6 +108,10 @@ def render_dataset(plan: RenderPlan, pool_size: int, *, progress: bool = True,
             renderer = _Renderer(pool, plan.source.env_id, plan.config)
             _render_shard(plan, manifest, shard, renderer, bar, on_commit)
             rendered += shard["episodes"]
+            if log:  # a log file gets a line per shard instead of a cursor-moving bar
+                rate = rendered / max(time.perf_counter() - start, 1e-9)
+                print(f"render {plan.source.env_id}: {rendered}/{total} episodes, {rate:.2f} episodes/s, "
+                      f"ETA {(total - rendered) / max(rate, 1e-9):.0f} s", file=sys.stderr, flush=True)
     except KeyboardInterrupt:
         if owned and pool is not None:
             pool.close(graceful=False)  # nobody waits for the episodes in flight
