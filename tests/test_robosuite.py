@@ -162,6 +162,16 @@ def test_nut_assembly_expert_clears_the_table_for_closed_fingertips():
     assert np.abs(nut[:2] - peg[:2]).max() < 0.01 and nut[2] < peg[2], f"nut at {nut}, peg at {peg}"
 
 
+# iiwa seed 5 failed with the integral push reset as the nut went down: held over the peg by it, the
+# hand sagged 1.5 cm toward the base while lowering and set the nut, tilted 11 degrees, on the peg's
+# top. Keeping the push that held it over the peg, it lowers the nut onto the peg.
+def test_nut_assembly_expert_lowers_the_nut_keeping_its_integral_push():
+    expert, result, nut, peg = _nut_assembly_seed(5, "iiwa")
+    assert next(p for p in expert.phases if p.name == "lower").keep_integral
+    assert result.success, f"seed 5: {result.reason} after {result.steps} steps"
+    assert np.abs(nut[:2] - peg[:2]).max() < 0.01 and nut[2] < peg[2], f"nut at {nut}, peg at {peg}"
+
+
 # ur5e seed 6 failed with the hand upright: its forearm landed on the door panel's top edge and the
 # pads stopped 5 cm above the lever; leaned away from the door, the hand pinches the lever and
 # opens the door. Also checked from the same reset: the fingers close in the sense the hand already

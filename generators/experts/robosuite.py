@@ -445,7 +445,11 @@ class NutAssemblySquareExpert(StackExpert):
     # is levelled and turned to the quarter turn nearest the base, and lowered only while centred.
     # 3: Jaco (a thumb facing two fingers) grips the frame's far bar, half opened, instead of the
     # handle, and lowers keeping its integral push; the two-pad grippers are unchanged.
-    version = "3"
+    # 4: fingertips that swing down while closing (the Robotiq linkages) are cleared from the table
+    # for their closed depth, measured by closing them in a scratch copy of the sim; every arm lowers
+    # the nut keeping the integral push that held it over the peg (reset, IIWA's hand sagged 1.5 cm
+    # toward its base and set the nut on the peg's top).
+    version = "4"
 
     clearance = 0.03  # m between the nut's underside and the peg's top while carrying
     slide_depth = 0.04  # m of peg inside the nut when it is let go; it slides the rest itself
@@ -465,8 +469,9 @@ class NutAssemblySquareExpert(StackExpert):
     frame_bar_x = -0.03325  # the frame's far bar (opposite the handle) on the nut's x axis, 8.75 cm long
     frame_opening = 0.06  # m between the pads when lowered over the 2.1 cm bar: the thumb over the hole
     # Lowering the nut held by the frame: at the peg the stretched Jaco arm holds its place with a
-    # large integral push; reset, and with the action capped at 0.3, it sagged 1.2 cm back toward
-    # the base within 4 steps and set the nut on the peg's edge (13/50 fitted; kept, 28/50).
+    # large integral push (kept by every arm); reset, and with the action capped at 0.3, it sagged
+    # 1.2 cm back toward the base within 4 steps and set the nut on the peg's edge (13/50 fitted;
+    # kept, and moving at up to 0.6, 28/50).
     frame_lower_speed = 0.6
 
     def build_phases(self) -> list[Phase]:
@@ -538,7 +543,7 @@ class NutAssemblySquareExpert(StackExpert):
             Phase("settle", nut_over_peg(carry_z), CLOSE, tol=0.003, max_steps=30,
                   rotation=lambda: self.squared_rotation(nut)),
             Phase("lower", nut_down_peg(peg_top - self.slide_depth), CLOSE, max_steps=60,
-                  speed=self.frame_lower_speed if frame else 0.3, keep_integral=frame,
+                  speed=self.frame_lower_speed if frame else 0.3, keep_integral=True,
                   done=lambda: self.nut_down(nut, peg_top - self.slide_depth),
                   rotation=lambda: self.squared_rotation(nut)),
             Phase("release", self.hold(), OPEN, settle_gripper=True, min_steps=4, max_steps=60,
