@@ -72,7 +72,7 @@ def plan_render(source: str | os.PathLike, out: str | os.PathLike, *, image_size
     source, out = Path(source), Path(out)
     if out.resolve() == source.resolve():
         raise ValueError(f"--out {out} is the source dataset itself; render into a new directory")
-    problems = [p for p in verify_dataset(source).problems if not (allow_incomplete and "status is" in p)]
+    problems = verify_dataset(source, allow_incomplete).problems
     if problems:
         raise DatasetError(f"{source} fails `farm verify`: {problems[0]}")
     dataset = FarmDataset(source)

@@ -56,8 +56,9 @@ def find_datasets(root: str | Path) -> list[Path]:
     return found
 
 
-def verify_dataset(directory: str | Path) -> DatasetReport:
-    """Every check of the module docstring on one dataset directory."""
+def verify_dataset(directory: str | Path, allow_incomplete: bool = False) -> DatasetReport:
+    """Every check of the module docstring on one dataset directory (with `allow_incomplete`, all
+    but that the run finished: for commands that may read an unfinished dataset)."""
     report = DatasetReport(Path(directory))
     try:
         manifest = read_manifest(directory)
@@ -65,7 +66,7 @@ def verify_dataset(directory: str | Path) -> DatasetReport:
         report.problems.append(str(exc))
         return report
     report.shards = len(manifest["shards"])
-    _check_status(report, manifest)
+    _check_status(report, manifest, allow_incomplete)
     _check_unlisted_shards(report, manifest)
     for shard in manifest["shards"]:
         report.episodes += _check_shard(report, manifest, shard)
@@ -77,9 +78,9 @@ def verify_dataset(directory: str | Path) -> DatasetReport:
     return report
 
 
-def _check_status(report: DatasetReport, m: dict[str, Any]) -> None:
+def _check_status(report: DatasetReport, m: dict[str, Any], allow_incomplete: bool) -> None:
     d = report.directory
-    if m.get("status") != "complete":
+    if m.get("status") != "complete" and not allow_incomplete:
         reason = m.get("status_reason") or f"{m['counts']['kept']} of {m.get('target_episodes')} episodes kept"
         report.problems.append(f"{d}: status is {m.get('status')!r}, not 'complete' ({reason}); "
                                "run the same `farm generate` command to finish it")

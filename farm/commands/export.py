@@ -27,7 +27,7 @@ def run(args) -> int:
     exporter = {"lerobot": export_lerobot, "hpt-zarr": export_hpt_zarr}[args.format]
     datasets = find_datasets(args.directory)
     for d in datasets:  # refuse before writing anything: an export of a broken dataset looks valid
-        problems = [p for p in verify_dataset(d).problems if not (args.allow_incomplete and "status is" in p)]
+        problems = verify_dataset(d, args.allow_incomplete).problems
         if problems:
             raise ValueError(f"{d} fails `farm verify`: {problems[0]}")
     single = len(datasets) == 1 and datasets[0] == args.directory

@@ -44,11 +44,9 @@ def run(args) -> int:
             cams = ", ".join(plan.config["cameras"])
             print(f"{plan.source.env_id}: {summary.episodes} episode(s) rendered, {cams} at "
                   f"{plan.config['image_size']} px -> {plan.out}{kept}", file=sys.stderr)
-    reports = [verify_dataset(p.out) for p in plans]
-    bad = [(r, problems) for r in reports
-           if (problems := [p for p in r.problems if not (args.allow_incomplete and "status is" in p)])]
-    for r, problems in bad:
-        print(f"FAIL  {r.directory}: {problems[0]}", file=sys.stderr)
+    bad = [r for r in (verify_dataset(p.out, args.allow_incomplete) for p in plans) if not r.ok]
+    for r in bad:
+        print(f"FAIL  {r.directory}: {r.problems[0]}", file=sys.stderr)
     print(f"rendered {len(plans) - len(bad)} of {len(plans)} dataset(s) into {args.out} in "
           f"{time.perf_counter() - start:.1f} s; check with `farm verify {args.out}`")
     return 1 if bad else 0
