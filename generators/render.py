@@ -40,7 +40,7 @@ from generators.dataset import (
     sha256_file,
     write_json_atomic,
 )
-from generators.replay import STATE_ATOL, render_config, rerender_steps
+from generators.replay import STATE_ATOL, StateCheck, render_config, rerender_steps
 
 # Finished episodes held while an earlier one still renders, per worker: bounds the driver's memory.
 BUFFERED_PER_WORKER = 4
@@ -269,12 +269,9 @@ def rerender_episode(env, seed: int, sim_states: np.ndarray, states: np.ndarray
     """Frames of every camera of `env` at every recorded step, the largest proprioception error and
     the first step beyond STATE_ATOL (None: the states reproduce the episode)."""
     frames: dict[str, list[np.ndarray]] = {c: [] for c in env.cameras}
-    error, first_bad = 0.0, None
+    check = StateCheck()
     for t, obs in enumerate(rerender_steps(env, seed, sim_states)):
-        step_error = float(np.max(np.abs(obs["state"] - states[t])))
-        error = max(error, step_error)
-        if first_bad is None and not step_error <= STATE_ATOL:
-            first_bad = t
+        check.add(t, obs["state"], states[t])
         for cam, frame in obs["images"].items():
             frames[cam].append(frame)
-    return {c: np.stack(v) for c, v in frames.items()}, error, first_bad
+    return {c: np.stack(v) for c, v in frames.items()}, check.error, check.first_bad_step

@@ -28,6 +28,20 @@ FILMSTRIP_FRAMES = 6
 
 
 @dataclass
+class StateCheck:
+    """How well restored simulator states reproduce an episode's recorded proprioception."""
+
+    error: float = 0.0  # the largest |restored - recorded| so far
+    first_bad_step: int | None = None  # the first step beyond STATE_ATOL, if any
+
+    def add(self, t: int, restored: np.ndarray, recorded: np.ndarray) -> None:
+        step_error = float(np.max(np.abs(restored - recorded)))
+        self.error = max(self.error, step_error)
+        if self.first_bad_step is None and not step_error <= STATE_ATOL:
+            self.first_bad_step = t
+
+
+@dataclass
 class ReplayedEpisode:
     """One replayed episode: where its video is and what re-rendering found."""
 
@@ -54,9 +68,12 @@ class ReplayPlan:
     dataset: FarmDataset
     episodes: list[int]
     out: Path
-    rerender: bool
     config: dict[str, Any] | None  # the env config to re-render with (None: stored images)
     fps: float
+
+    @property
+    def rerender(self) -> bool:
+        return self.config is not None
 
 
 def plan_replay(directory: str | os.PathLike, episodes: list[int], out: str | os.PathLike, *,
@@ -80,7 +97,7 @@ def plan_replay(directory: str | os.PathLike, episodes: list[int], out: str | os
     stored = bool(dataset.manifest["env_config"].get("render_images"))  # then every step has its frames
     rerender = rerender or image_size is not None or cameras is not None or not stored
     config = render_config(dataset, image_size, cameras) if rerender else None
-    return ReplayPlan(dataset, list(dict.fromkeys(episodes)), Path(out), rerender, config,
+    return ReplayPlan(dataset, list(dict.fromkeys(episodes)), Path(out), config,
                       float(fps or dataset.embodiment.get("control_hz") or 20.0))
 
 
@@ -111,14 +128,14 @@ def replay(plan: ReplayPlan, *, progress: bool = True) -> list[ReplayedEpisode]:
 
     plan.out.mkdir(parents=True, exist_ok=True)
     results, strips = [], []
-    total = sum(_steps(plan.dataset, k) for k in plan.episodes)
-    bar = tqdm(total=total, desc=f"replay {plan.dataset.env_id}", unit="frame", file=sys.stderr,
+    bar = tqdm(total=len(plan.episodes), desc=f"replay {plan.dataset.env_id}", unit="ep", file=sys.stderr,
                disable=not (progress and sys.stderr.isatty()), dynamic_ncols=True)
     env = _make_env(plan) if plan.rerender else None
     try:
         for k in plan.episodes:
             episode = plan.dataset.episode(k, images=True)
-            frames, found = _frames(plan, env, episode, bar)
+            frames, found = _frames(env, episode)
+            bar.update(1)
             result = ReplayedEpisode(index=k, seed=episode.seed, success=episode.success, steps=len(frames),
                                      source="rerendered" if env is not None else "stored",
                                      video=str(_write_video(plan.out / f"episode_{k}.mp4", frames, plan.fps)),
@@ -136,40 +153,31 @@ def replay(plan: ReplayPlan, *, progress: bool = True) -> list[ReplayedEpisode]:
     return results
 
 
-def _steps(dataset: FarmDataset, k: int) -> int:
-    return len(dataset.episode(k, images=False).actions)
-
-
 def _make_env(plan: ReplayPlan):
     import envs
 
     return envs.make(plan.dataset.env_id, **plan.config)
 
 
-def _frames(plan: ReplayPlan, env, episode: Episode, bar) -> tuple[list[np.ndarray], dict[str, Any]]:
-    """The episode's frames (all cameras side by side) and what re-rendering found."""
+def _frames(env, episode: Episode) -> tuple[list[np.ndarray], dict[str, Any]]:
+    """The episode's frames (all cameras side by side; stored ones when `env` is None) and what
+    re-rendering found."""
     from evaluation.video import tile_cameras
 
     if env is None:
         cams = list(episode.images)
         frames = [tile_cameras({c: episode.images[c][t] for c in cams}) for t in range(len(episode.actions))]
-        bar.update(len(frames))
         return frames, {"cameras": cams}
-    frames, error, first_bad = [], 0.0, None
-    pixel_diffs = []
+    frames, check, pixel_diffs = [], StateCheck(), []
     comparable = [c for c in env.cameras if c in episode.images
                   and episode.images[c].shape[1:3] == (env.image_size, env.image_size)]
     for t, views in enumerate(rerender_steps(env, episode.seed, episode.sim_states)):
-        step_error = float(np.max(np.abs(views["state"] - episode.states[t]))) if episode.states.size else 0.0
-        error = max(error, step_error)
-        if first_bad is None and not step_error <= STATE_ATOL:
-            first_bad = t
-        if comparable:
-            pixel_diffs += [np.abs(views["images"][c].astype(np.int16) - episode.images[c][t]).mean()
-                            for c in comparable]
+        check.add(t, views["state"], episode.states[t])
+        pixel_diffs += [np.abs(views["images"][c].astype(np.int16) - episode.images[c][t]).mean()
+                        for c in comparable]
         frames.append(tile_cameras(views["images"]))
-        bar.update(1)
-    return frames, {"cameras": list(env.cameras), "state_error": error, "first_bad_step": first_bad,
+    return frames, {"cameras": list(env.cameras), "state_error": check.error,
+                    "first_bad_step": check.first_bad_step,
                     "pixel_error": float(np.mean(pixel_diffs)) if pixel_diffs else None}
 
 
