@@ -174,20 +174,20 @@ def _render_shard(plan: RenderPlan, manifest: dict[str, Any], shard: dict[str, A
     out = ShardFile(plan.out / shard["file"], env_args)
     with h5py.File(plan.source.directory / shard["file"], "r") as f:  # (an error leaves only a .tmp file)
         data = f["data"]
-        waiting = deque(demo_keys(data))
-        order = [int(key.split("_", 1)[1]) for key in waiting]
-        finished: dict[int, tuple] = {}  # demo index -> (index, episode, result), until its turn
+        order = [int(key.split("_", 1)[1]) for key in demo_keys(data)]
+        waiting = deque(order)
+        finished: dict[int, tuple] = {}  # demo index -> (episode, result), until its turn
         room = len(renderer.pool) * BUFFERED_PER_WORKER
         for k in order:
             while k not in finished:
                 while waiting and renderer.free_slots() and len(finished) < room:
-                    key = waiting.popleft()
-                    renderer.submit(renderer.free_slots()[0], int(key.split("_", 1)[1]),
-                                    read_episode(data[key], images=False))
-                result = renderer.wait_one()
-                if result is not None:
-                    finished[result[0]] = result
-            _commit(out, finished.pop(k), bar)
+                    i = waiting.popleft()
+                    episode = read_episode(data[f"demo_{i}"], images=False)
+                    renderer.submit(renderer.free_slots()[0], i, episode)
+                done = renderer.wait_one()
+                if done is not None:
+                    finished[done[0]] = done[1:]
+            _commit(out, k, *finished.pop(k), bar)
             if on_commit is not None:
                 on_commit(k)
     digest = out.close()
@@ -243,8 +243,8 @@ class _Renderer:
                                f"{type(cause).__name__}: {first}") from exc
 
 
-def _commit(out: ShardFile, item: tuple, bar) -> None:
-    k, episode, (images, error, first_bad) = item
+def _commit(out: ShardFile, k: int, episode, result: tuple, bar) -> None:
+    images, error, first_bad = result
     if first_bad is not None:
         raise DatasetError(
             f"demo_{k} (seed {episode.seed}): from step {first_bad} its simulator states give "
