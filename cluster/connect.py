@@ -36,7 +36,14 @@ ACTOR_DEFAULTS: dict[str, Any] = {
 # default, and putting it through the store costs the raylet and the worker a few ms of CPU per
 # call. In a one-off A/B of 12 runs each (2 workers, reach-v3, 2-core machine) the CPU the workers and
 # Ray's processes spent outside the episodes fell from 5.3% to 3.9% of the episodes' own (medians).
-LOCAL_SYSTEM_CONFIG: dict[str, Any] = {"max_direct_call_object_size": 8 * 2**20}
+#
+# Workers run at the driver's priority (worker_niceness 0: no increment over the niceness they
+# inherit) instead of Ray's default +15, at which any ordinary process in the same session or
+# container (a training job, a compile, a second farm command) takes the cores from them. With one
+# busy nice-0 process beside it, 2 workers on 2 cores made 26-29 episodes/s at +15 and 35-44 at 0
+# (reach-v3, benchmarks/worker_priority.py); on an idle machine the two were within 2%. To run the
+# whole farm at a lower priority, start the command with `nice`: its workers inherit that.
+LOCAL_SYSTEM_CONFIG: dict[str, Any] = {"max_direct_call_object_size": 8 * 2**20, "worker_niceness": 0}
 
 
 def _project_env_vars() -> dict[str, str]:

@@ -96,3 +96,16 @@ def test_a_local_ray_returns_megabyte_results_inline(ray_local):
     assert len(nodes(big)) == 1, "a result over the limit did not go through the object store"
     time.sleep(0.5)
     assert nodes(small) == [], "a 2 MB result went through the object store"
+
+
+def test_local_ray_workers_run_at_the_drivers_priority(ray_local):
+    """Simulator workers of the embedded Ray get the driver's niceness, not Ray's default +15 (at
+    which any ordinary process beside them takes their cores; cluster.LOCAL_SYSTEM_CONFIG)."""
+    from generators.scheduling import WorkerPool
+
+    pool = WorkerPool(1)
+    try:
+        (pid,) = pool.pids()
+        assert os.getpriority(os.PRIO_PROCESS, pid) == os.getpriority(os.PRIO_PROCESS, 0)
+    finally:
+        pool.close()
