@@ -82,7 +82,8 @@ def git_sha() -> str:
         return "unknown"
 
 
-def _now() -> str:
+def utc_now() -> str:
+    """The current UTC time as manifests record it (ISO 8601, seconds)."""
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
@@ -432,12 +433,12 @@ class DatasetWriter:
                 "shards": [],
                 "counts": {"attempted": 0, "kept": 0, "failed": 0},
                 "next_attempt": 0,
-                "created": _now(),
+                "created": utc_now(),
             }
         manifest["target_episodes"] = target
         manifest["max_attempts"] = max_attempts
         manifest["status"] = "complete" if self._is_done(manifest) else "in_progress"
-        manifest["updated"] = _now()
+        manifest["updated"] = utc_now()
         write_json_atomic(path, manifest)
         return manifest
 
@@ -555,7 +556,7 @@ class DatasetWriter:
         m["counts"]["failed"] += self._buffer_failed
         m["counts"]["attempted"] = self._next_commit
         m["next_attempt"] = self._next_commit
-        m["updated"] = _now()
+        m["updated"] = utc_now()
         self._buffer, self._buffer_failed = [], 0
         write_json_atomic(self.directory / MANIFEST, m)
 
@@ -575,6 +576,6 @@ class DatasetWriter:
             )
         else:
             m["status"] = "in_progress"
-        m["updated"] = _now()
+        m["updated"] = utc_now()
         write_json_atomic(self.directory / MANIFEST, m)
         return m

@@ -33,11 +33,11 @@ from generators.dataset import (
     DatasetError,
     FarmDataset,
     ShardFile,
-    _now,
     demo_keys,
     git_sha,
     read_episode,
     sha256_file,
+    utc_now,
     write_json_atomic,
 )
 from generators.replay import STATE_ATOL, StateCheck, render_config, rerender_steps
@@ -146,7 +146,7 @@ def _open_output(plan: RenderPlan) -> dict[str, Any]:
     else:
         plan.out.mkdir(parents=True, exist_ok=True)
         manifest = {**source, "env_config": plan.config, "cameras": list(plan.config["cameras"]),
-                    "rendered_from": origin, "git_sha": git_sha(), "created": _now(), "shards": []}
+                    "rendered_from": origin, "git_sha": git_sha(), "created": utc_now(), "shards": []}
     for stale in plan.out.glob("*.tmp"):
         stale.unlink()
     (plan.out / STATS).unlink(missing_ok=True)
@@ -163,7 +163,7 @@ def _update_counts(manifest: dict[str, Any], status: str) -> None:
     manifest["next_attempt"] = manifest["counts"]["attempted"]
     manifest["status"] = status
     manifest.pop("status_reason", None)
-    manifest["updated"] = _now()
+    manifest["updated"] = utc_now()
 
 
 def _render_shard(plan: RenderPlan, manifest: dict[str, Any], shard: dict[str, Any], renderer: _Renderer,
