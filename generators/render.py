@@ -83,27 +83,61 @@ def render_dataset(plan: RenderPlan, pool_size: int, *, progress: bool = True,
                    on_pool: Callable[[Any], None] | None = None,
                    on_commit: Callable[[int], None] | None = None, pool=None) -> RenderSummary:
     """Render every episode of `plan.source` into `plan.out` on `pool_size` simulator workers (Ray
-    actors, connected by the caller; made for this call and closed after it, unless `pool`, an
-    existing WorkerPool, is given: it is used and kept open). For tests: `on_pool(pool)` runs once
+    actors, connected by the caller); see `render_datasets`. For tests: `on_pool(pool)` runs once
     the workers exist, `on_commit(demo_index)` after each written episode."""
-    from tqdm import tqdm
+    return render_datasets([plan], pool_size, progress=progress, on_pool=on_pool, on_commit=on_commit,
+                           pool=pool)[0]
 
+
+def render_datasets(plans: list[RenderPlan], pool_size: int, *, progress: bool = True,
+                    on_pool: Callable[[Any], None] | None = None,
+                    on_commit: Callable[[int], None] | None = None,
+                    on_done: Callable[[RenderPlan, RenderSummary], None] | None = None,
+                    pool=None) -> list[RenderSummary]:
+    """Render each plan in turn on one pool of `pool_size` workers, made when the first episode needs
+    it (none when every output is already complete) and closed at the end, unless `pool`, an
+    existing WorkerPool, is given: it is used and kept open. One pool for all: a worker costs
+    seconds to start (it imports every simulator family), and keeps the last envs it used open.
+    `on_done(plan, summary)` runs as each dataset is finished."""
     from generators.scheduling import WorkerPool
 
-    manifest = _open_output(plan)
-    done = {s["file"] for s in manifest["shards"]}
-    todo = [s for s in plan.source.manifest["shards"] if s["file"] not in done]
-    kept = len(plan.source.manifest["shards"]) - len(todo)
+    owned = pool is None
+    summaries = []
+    try:
+        for plan in plans:
+            manifest = _open_output(plan)
+            done = {s["file"] for s in manifest["shards"]}
+            todo = [s for s in plan.source.manifest["shards"] if s["file"] not in done]
+            if todo and pool is None:
+                pool = WorkerPool(pool_size)
+                if on_pool is not None:
+                    on_pool(pool)
+            rendered = _render_shards(plan, manifest, todo, pool, progress, on_commit)
+            _finish(plan, manifest)
+            summaries.append(RenderSummary(plan.out, rendered, len(plan.source.manifest["shards"]) - len(todo)))
+            if on_done is not None:
+                on_done(plan, summaries[-1])
+    except KeyboardInterrupt:
+        if owned and pool is not None:
+            pool.close(graceful=False)  # nobody waits for the episodes in flight
+            pool = None
+        raise
+    finally:
+        if owned and pool is not None:
+            pool.close()
+    return summaries
+
+
+def _render_shards(plan: RenderPlan, manifest: dict[str, Any], todo: list[dict[str, Any]], pool, progress: bool,
+                   on_commit: Callable[[int], None] | None) -> int:
+    """Render the source shards `todo` of one dataset; the number of episodes rendered."""
+    from tqdm import tqdm
+
     total = sum(s["episodes"] for s in todo)
     bar = tqdm(total=total, desc=f"render {plan.source.env_id}", unit="ep", file=sys.stderr,
                disable=not (progress and sys.stderr.isatty()), dynamic_ncols=True)
     rendered, start, log = 0, time.perf_counter(), progress and not sys.stderr.isatty()
-    owned = pool is None
-    if owned:
-        pool = WorkerPool(pool_size) if todo else None
     try:
-        if pool is not None and on_pool is not None:
-            on_pool(pool)
         for shard in todo:
             renderer = _Renderer(pool, plan.source.env_id, plan.config)
             _render_shard(plan, manifest, shard, renderer, bar, on_commit)
@@ -112,17 +146,9 @@ def render_dataset(plan: RenderPlan, pool_size: int, *, progress: bool = True,
                 rate = rendered / max(time.perf_counter() - start, 1e-9)
                 print(f"render {plan.source.env_id}: {rendered}/{total} episodes, {rate:.2f} episodes/s, "
                       f"ETA {(total - rendered) / max(rate, 1e-9):.0f} s", file=sys.stderr, flush=True)
-    except KeyboardInterrupt:
-        if owned and pool is not None:
-            pool.close(graceful=False)  # nobody waits for the episodes in flight
-            pool = None
-        raise
     finally:
         bar.close()
-        if owned and pool is not None:
-            pool.close()
-    _finish(plan, manifest)
-    return RenderSummary(plan.out, rendered, kept)
+    return rendered
 
 
 def _open_output(plan: RenderPlan) -> dict[str, Any]:

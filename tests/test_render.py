@@ -11,7 +11,7 @@ import pytest
 
 from farm.cli import main
 from generators.dataset import MANIFEST, DatasetError, FarmDataset, sha256_file
-from generators.render import plan_render, render_dataset
+from generators.render import plan_render, render_dataset, render_datasets
 from generators.verify import verify_dataset
 
 DIRNAME = "metaworld__sawyer__reach-v3"
@@ -61,6 +61,21 @@ def test_a_damaged_output_shard_is_rendered_again_and_the_good_one_kept(ray_loca
     _same_episodes(out, reach_state_only, images=False)
     with pytest.raises(DatasetError, match="another dataset or with other settings"):
         render_dataset(plan_render(reach_state_only, out, image_size=32), 2, progress=False)
+
+
+def test_many_datasets_render_on_one_pool_and_a_finished_rerun_starts_none(ray_local, reach_state_only,
+                                                                           tmp_path):
+    """Workers cost seconds to start: every dataset of a parent renders on one pool, and a rerun whose
+    outputs are complete starts no workers at all."""
+    pools, done = [], []
+    plans = [plan_render(reach_state_only, tmp_path / name, image_size=16) for name in ("a", "b")]
+    summaries = render_datasets(plans, 2, progress=False, on_pool=pools.append,
+                                on_done=lambda plan, summary: done.append(plan.out.name))
+    assert len(pools) == 1 and done == ["a", "b"]
+    assert [s.episodes for s in summaries] == [2, 2]
+    assert all(verify_dataset(tmp_path / name).ok for name in ("a", "b"))
+    again = render_datasets(plans, 2, progress=False, on_pool=pools.append)
+    assert len(pools) == 1 and [(s.episodes, s.shards_kept) for s in again] == [(0, 2), (0, 2)]
 
 
 def test_states_that_do_not_reproduce_stop_the_render_unfinished(ray_local, reach_state_only, tmp_path):

@@ -25,7 +25,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from generators.render import plan_render, render_dataset
+    from generators.render import plan_render, render_datasets
     from generators.scheduling import ray_session
     from generators.verify import find_datasets, verify_dataset
 
@@ -37,13 +37,15 @@ def run(args) -> int:
     plans = [plan_render(s, args.out if single else args.out / s.name, image_size=args.image_size,
                          cameras=args.cameras, allow_incomplete=args.allow_incomplete) for s in sources]
     start = time.perf_counter()
+
+    def done(plan, summary) -> None:
+        kept = f" ({summary.shards_kept} shard(s) kept from an earlier run)" * bool(summary.shards_kept)
+        cams = ", ".join(plan.config["cameras"])
+        print(f"{plan.source.env_id}: {summary.episodes} episode(s) rendered, {cams} at "
+              f"{plan.config['image_size']} px -> {plan.out}{kept}", file=sys.stderr)
+
     with ray_session(args.address, args.workers):
-        for plan in plans:
-            summary = render_dataset(plan, args.workers)
-            kept = f" ({summary.shards_kept} shard(s) kept from an earlier run)" * bool(summary.shards_kept)
-            cams = ", ".join(plan.config["cameras"])
-            print(f"{plan.source.env_id}: {summary.episodes} episode(s) rendered, {cams} at "
-                  f"{plan.config['image_size']} px -> {plan.out}{kept}", file=sys.stderr)
+        render_datasets(plans, args.workers, on_done=done)
     bad = [r for r in (verify_dataset(p.out, args.allow_incomplete) for p in plans) if not r.ok]
     for r in bad:
         print(f"FAIL  {r.directory}: {r.problems[0]}", file=sys.stderr)
