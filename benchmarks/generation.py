@@ -14,7 +14,8 @@ Prints one JSON object, every number measured in this run on this machine:
   and their ratio (`cpu_efficiency_*`), which, unlike wall-clock ratios, do not depend on other
   load on the machine; on the farm's side split into driver, workers and Ray's own processes
   (raylet, GCS, agents: not in `cpu_s_per_episode`); the llvmpipe threads of each pool's workers;
-  every round's episodes/s per side (`rounds_episodes_per_s`), which show how much the machine drifted.
+  every round's episodes/s per side (`rounds_episodes_per_s`), which show how much the machine drifted,
+  and `paired_ratios`: each round's farm against the same round's bare loop, and their median.
 - `scale`: the farm on 100 and on 2,000 episodes of a fast env: seconds and CPU per episode and the
   driver's resident memory after each, to show they stay flat.
 - `goals`: each throughput goal with its measured value and whether it was met (also on stderr),
@@ -31,6 +32,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -174,6 +176,15 @@ def compare(env_id: str, episodes: int, config: dict, tmp: Path, repeats: int) -
         "cpu_efficiency_1_worker": bare["cpu_s_per_episode"] / result["farm_1_workers"]["cpu_s_per_episode"],
         "cpu_efficiency_2_workers": bare["cpu_s_per_episode"] / result["farm_2_workers"]["cpu_s_per_episode"],
     }
+    # Each round's farm against that round's bare loop (timed seconds apart, not minutes): less
+    # disturbed by the machine's drift than the ratios of bests above, which the goals use.
+    result["paired_ratios"] = {
+        f"farm_{w}_vs_bare": {"rounds": [round(f / b, 3) for f, b in zip(rounds[f"farm_{w}_workers"],
+                                                                         rounds["bare_loop"])]}
+        for w in (1, 2)
+    }
+    for pair in result["paired_ratios"].values():
+        pair["median"] = float(np.median(pair["rounds"]))
     return result
 
 
