@@ -1,12 +1,14 @@
 """Simulator workers: processes that keep simulators and experts alive and run whole episodes.
 
 An env costs seconds to create and milliseconds per episode, so a worker keeps the few envs it used
-last (`cache_size`) and reuses them; the unit of work is one episode (`EpisodeJob`), and one call
+last (`cache_size`) and reuses them; the unit of work is one episode (`EpisodeJob`; or `RenderJob`,
+a recorded episode to re-render from its simulator states), and one call
 may run a small batch of them (`run_episodes`) so that a Ray call's fixed cost is shared by several
 short episodes. The class runs in-process as well as a Ray actor (`ray.remote(SimulatorWorker)`).
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -34,14 +36,40 @@ class EpisodeJob:
 
     @property
     def env_key(self) -> str:
-        return self.env_id + json.dumps(self.config, sort_keys=True)
+        return env_key(self.env_id, self.config)
+
+
+@dataclass(frozen=True)
+class RenderJob:
+    """One recorded episode to re-render from its simulator states (`farm render`): reset with its
+    seed, restore each step's state, observe every camera of the env made with `config`."""
+
+    env_id: str
+    config: dict[str, Any]
+    episode: Episode  # as recorded, without images
+    tag: Any = None  # the driver's own bookkeeping; returned untouched
+
+    @property
+    def seed(self) -> int:
+        return int(self.episode.seed)
+
+    @property
+    def env_key(self) -> str:
+        return env_key(self.env_id, self.config)
+
+
+def env_key(env_id: str, config: dict[str, Any]) -> str:
+    """Which open env a job needs: its id with its config."""
+    return env_id + json.dumps(config, sort_keys=True)
 
 
 @dataclass
 class EpisodeOutcome:
-    """What a worker returns for one job: the recorded episode (if asked for) and how it ended."""
+    """What a worker returns for one job: the recorded episode (if asked for) and how it ended. For a
+    RenderJob: the episode with its new images, and `result.success` says whether the restored states
+    reproduced the recorded proprioception (`result.reason` says where not)."""
 
-    job: EpisodeJob
+    job: EpisodeJob | RenderJob
     result: ExpertResult
     episode: Episode | None
     worker_pid: int
@@ -76,16 +104,22 @@ class SimulatorWorker:
         """CPU seconds this worker process has used (all threads, the software renderer's included)."""
         return time.process_time()
 
-    def run_episode(self, job: EpisodeJob) -> EpisodeOutcome:
-        """Run one expert episode; an exception becomes a failed result naming it, never a crash."""
-        from generators.experts.base import rollout
-
+    def run_episode(self, job: EpisodeJob | RenderJob) -> EpisodeOutcome:
+        """Run one expert episode (or re-render one); an exception becomes a failed result naming it,
+        never a crash."""
         start, cpu = time.perf_counter(), time.process_time()
         try:
-            env, expert = self._env_and_expert(job)
-            episode, result = rollout(env, expert, job.seed, action_noise=job.action_noise, record=job.record)
-            cpu = time.process_time() - cpu
-            return EpisodeOutcome(job, result, episode, os.getpid(), expert.describe(), cpu)
+            if isinstance(job, RenderJob):
+                episode, result = self._rerender(job, start)
+                expert = {}
+            else:
+                from generators.experts.base import rollout
+
+                env, policy = self._env_and_expert(job)
+                episode, result = rollout(env, policy, job.seed, action_noise=job.action_noise,
+                                          record=job.record)
+                expert = policy.describe()
+            return EpisodeOutcome(job, result, episode, os.getpid(), expert, time.process_time() - cpu)
         except Exception as exc:  # a broken episode must not take the worker (and its envs) down
             self._discard(job.env_key)
             reason = f"{ERROR_PREFIX}{type(exc).__name__}: {exc}"
@@ -93,16 +127,22 @@ class SimulatorWorker:
             result = ExpertResult(job.seed, False, 0, reason, time.perf_counter() - start)
             return EpisodeOutcome(job, result, None, os.getpid(), {"traceback": detail})
 
-    def run_episodes(self, jobs: list[EpisodeJob]) -> list[EpisodeOutcome]:
+    def run_episodes(self, jobs: list[EpisodeJob | RenderJob]) -> list[EpisodeOutcome]:
         """Run `jobs` one after another in this call; one outcome per job, in the same order."""
         return [self.run_episode(job) for job in jobs]
 
-    def render_states(self, env_id: str, config: dict[str, Any], seed: int, sim_states, states):
-        """An episode re-rendered from its recorded simulator states (`farm render`): frames of every
-        camera at every step, and how well the states reproduce the recorded proprioception."""
-        from generators.render import rerender_episode
+    def _rerender(self, job: RenderJob, start: float) -> tuple[Episode, ExpertResult]:
+        from generators.render import STATE_ATOL, rerender_episode
 
-        return rerender_episode(self._env(env_id, config), seed, sim_states, states)
+        ep = job.episode
+        env = self._env(job.env_id, job.config)
+        images, error, first_bad = rerender_episode(env, job.seed, ep.sim_states, ep.states)
+        reason = "" if first_bad is None else (
+            f"from step {first_bad} its simulator states give proprioception {error:.3g} away from the "
+            f"recorded obs/state (> {STATE_ATOL:g})")
+        wall = time.perf_counter() - start
+        result = ExpertResult(job.seed, first_bad is None, len(ep.actions), reason, wall)
+        return dataclasses.replace(ep, images=images), result
 
     def render_threads(self) -> str | None:
         """$LP_NUM_THREADS of this worker: llvmpipe threads per frame (None: Mesa's default, 1 per core)."""
@@ -123,7 +163,7 @@ class SimulatorWorker:
 
     def _env(self, env_id: str, config: dict[str, Any]):
         """The open env of `env_id` with `config` (made, closing the least recently used, if needed)."""
-        key = EpisodeJob(env_id, config, 0).env_key
+        key = env_key(env_id, config)
         if key in self._open:
             self._open.move_to_end(key)
             return self._open[key][0]

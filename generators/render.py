@@ -13,7 +13,6 @@ manifest lists.
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import shutil
@@ -27,6 +26,7 @@ from typing import Any, Callable
 import h5py
 import numpy as np
 
+from generators.actors import ERROR_PREFIX, EpisodeOutcome, RenderJob
 from generators.dataset import (
     MANIFEST,
     STATS,
@@ -44,7 +44,7 @@ from generators.replay import STATE_ATOL, StateCheck, render_config, rerender_st
 
 # Finished episodes held while an earlier one still renders, per worker: bounds the driver's memory.
 BUFFERED_PER_WORKER = 4
-MAX_DEATHS = 3  # worker deaths one episode may cause before the run stops, naming it
+MAX_DEATHS = 3  # re-renders after worker deaths one episode may cause before the run stops, naming it
 
 
 @dataclass
@@ -94,61 +94,175 @@ def render_datasets(plans: list[RenderPlan], pool_size: int, *, progress: bool =
                     on_commit: Callable[[int], None] | None = None,
                     on_done: Callable[[RenderPlan, RenderSummary], None] | None = None,
                     pool=None) -> list[RenderSummary]:
-    """Render each plan in turn on one pool of `pool_size` workers, made when the first episode needs
-    it (none when every output is already complete) and closed at the end, unless `pool`, an
-    existing WorkerPool, is given: it is used and kept open. One pool for all: a worker costs
-    seconds to start (it imports every simulator family), and keeps the last envs it used open.
+    """Render the plans on one pool of `pool_size` workers, made when the first episode needs it
+    (none when every output is already complete) and closed at the end, unless `pool`, an existing
+    WorkerPool, is given: it is used and kept open. One pool for all: a worker costs seconds to start
+    (it imports every simulator family) and keeps the last envs it used open; and the next dataset's
+    first episodes start while the last ones of the one before still render.
     `on_done(plan, summary)` runs as each dataset is finished."""
-    from generators.scheduling import WorkerPool
+    from generators.scheduling import WorkerPool, run_episodes
 
     owned = pool is None
-    summaries = []
+    source = _RenderSource(progress, on_commit, on_done)
     try:
         for plan in plans:
-            manifest = _open_output(plan)
-            done = {s["file"] for s in manifest["shards"]}
-            todo = [s for s in plan.source.manifest["shards"] if s["file"] not in done]
-            if todo and pool is None:
+            source.add(plan, _open_output(plan))
+        if source.jobs_left():
+            if pool is None:
                 pool = WorkerPool(pool_size)
-                if on_pool is not None:
-                    on_pool(pool)
-            rendered = _render_shards(plan, manifest, todo, pool, progress, on_commit)
-            _finish(plan, manifest)
-            summaries.append(RenderSummary(plan.out, rendered, len(plan.source.manifest["shards"]) - len(todo)))
-            if on_done is not None:
-                on_done(plan, summaries[-1])
+            if on_pool is not None:
+                on_pool(pool)
+            source.room = len(pool) * BUFFERED_PER_WORKER
+            # One episode per call and per worker at a time: an image episode is seconds of work, and
+            # the next one goes to whichever worker is free first.
+            run_episodes(pool, source, in_flight_per_worker=1, max_retries=MAX_DEATHS, batch_size=1)
     except KeyboardInterrupt:
         if owned and pool is not None:
             pool.close(graceful=False)  # nobody waits for the episodes in flight
             pool = None
         raise
     finally:
+        source.close()
         if owned and pool is not None:
             pool.close()
-    return summaries
+    return [ds["summary"] for ds in source.datasets]
 
 
-def _render_shards(plan: RenderPlan, manifest: dict[str, Any], todo: list[dict[str, Any]], pool, progress: bool,
-                   on_commit: Callable[[int], None] | None) -> int:
-    """Render the source shards `todo` of one dataset; the number of episodes rendered."""
-    from tqdm import tqdm
+class _RenderSource:
+    """The scheduler's JobSource for `render_datasets`: every episode still to render, in order (dataset,
+    shard, demo), read from its source shard when a worker is free; finished episodes are written in
+    that order, each output shard mirroring its source shard, at most `room` of them held waiting for
+    an earlier one. A dataset is finished (stats, final status) once its last episode is written, one
+    with nothing left to render at once. A failed episode (its states do not reproduce the recorded
+    proprioception, the env raised, or its worker died more than MAX_DEATHS times) stops the run with
+    an error naming it."""
 
-    total = sum(s["episodes"] for s in todo)
-    bar = tqdm(total=total, desc=f"render {plan.source.env_id}", unit="ep", file=sys.stderr,
-               disable=not (progress and sys.stderr.isatty()), dynamic_ncols=True)
-    rendered, start, log = 0, time.perf_counter(), progress and not sys.stderr.isatty()
-    try:
-        for shard in todo:
-            renderer = _Renderer(pool, plan.source.env_id, plan.config)
-            _render_shard(plan, manifest, shard, renderer, bar, on_commit)
-            rendered += shard["episodes"]
-            if log:  # a log file gets a line per shard instead of a cursor-moving bar
-                rate = rendered / max(time.perf_counter() - start, 1e-9)
-                print(f"render {plan.source.env_id}: {rendered}/{total} episodes, {rate:.2f} episodes/s, "
-                      f"ETA {(total - rendered) / max(rate, 1e-9):.0f} s", file=sys.stderr, flush=True)
-    finally:
-        bar.close()
-    return rendered
+    def __init__(self, progress: bool, on_commit, on_done):
+        self.progress, self.on_commit, self.on_done = progress, on_commit, on_done
+        self.room = BUFFERED_PER_WORKER
+        self.datasets: list[dict[str, Any]] = []  # plan, manifest, shards to do, episodes rendered
+        self.order: deque[tuple[int, int, int]] = deque()  # (dataset, shard, demo index) to submit
+        self.pending: deque[tuple[int, int, int]] = deque()  # submitted, not yet written, in order
+        self.finished: dict[int, Any] = {}  # sequence number -> finished episode, until its turn
+        self._submitted = 0
+        self._reading: tuple[Path, h5py.File] | None = None
+        self._writing: list | None = None  # [output ShardFile, episodes written into it]
+        self._bar = None
+
+    def add(self, plan: RenderPlan, manifest: dict[str, Any]) -> None:
+        done = {s["file"] for s in manifest["shards"]}
+        todo = [s for s in plan.source.manifest["shards"] if s["file"] not in done]
+        d = len(self.datasets)
+        ds = {"plan": plan, "manifest": manifest, "todo": todo, "rendered": 0, "start": None, "summary": None,
+              "kept": len(plan.source.manifest["shards"]) - len(todo),
+              "left": sum(s["episodes"] for s in todo)}
+        self.datasets.append(ds)
+        for i, shard in enumerate(todo):
+            with h5py.File(plan.source.directory / shard["file"], "r") as f:
+                keys = demo_keys(f["data"])
+            self.order.extend((d, i, int(key.split("_", 1)[1])) for key in keys)
+        if not ds["left"]:
+            self._complete(ds)
+
+    def jobs_left(self) -> int:
+        return len(self.order)
+
+    def next_job(self) -> RenderJob | None:
+        if not self.order or len(self.pending) >= self.room:
+            return None
+        d, i, k = item = self.order.popleft()
+        self.pending.append(item)
+        ds = self.datasets[d]
+        plan = ds["plan"]
+        if ds["start"] is None:
+            ds["start"] = time.perf_counter()  # its rate counts from its first episode's start
+        episode = read_episode(self._source_shard(d, i)["data"][f"demo_{k}"], images=False)
+        self._submitted += 1
+        return RenderJob(plan.source.env_id, plan.config, episode, tag=(self._submitted - 1, item))
+
+    def on_retry(self, job: RenderJob, error: str) -> None:
+        pass  # the scheduler said which worker died; the episode renders again, on a fresh one
+
+    def on_outcome(self, outcome: EpisodeOutcome) -> None:
+        sequence, (d, i, k) = outcome.job.tag
+        seed = outcome.job.seed
+        if outcome.failed_with_error:
+            cause = (outcome.result.reason[len(ERROR_PREFIX):].strip().splitlines() or [""])[0]
+            raise DatasetError(f"demo_{k} (seed {seed}): re-rendering failed on a worker: {cause}")
+        if not outcome.result.success:
+            raise DatasetError(f"demo_{k} (seed {seed}): {outcome.result.reason}; the frames would not show "
+                               "what was recorded. Check the env's set_sim_state and that its code matches "
+                               "the source's git_sha")
+        self.finished[sequence] = outcome.episode
+        first = self._submitted - len(self.pending)  # the sequence number of pending[0]
+        while first in self.finished:
+            self._write(self.pending.popleft(), self.finished.pop(first))
+            first += 1
+
+    def _source_shard(self, d: int, i: int) -> h5py.File:
+        ds = self.datasets[d]
+        path = ds["plan"].source.directory / ds["todo"][i]["file"]
+        if self._reading is None or self._reading[0] != path:
+            if self._reading is not None:
+                self._reading[1].close()
+            self._reading = (path, h5py.File(path, "r"))
+        return self._reading[1]
+
+    def _write(self, item: tuple[int, int, int], episode) -> None:
+        d, i, k = item
+        ds = self.datasets[d]
+        plan, shard = ds["plan"], ds["todo"][i]
+        if self._writing is None:
+            env_args = {"env_name": plan.source.env_id, "type": ds["manifest"]["format"],
+                        "env_kwargs": plan.config}
+            self._writing = [ShardFile(plan.out / shard["file"], env_args), 0]
+            if self._bar is None:
+                self._open_bar(ds)
+        self._writing[0].add(k, episode)
+        self._writing[1] += 1
+        ds["rendered"] += 1
+        ds["left"] -= 1
+        self._bar.update(1)
+        if self.on_commit is not None:
+            self.on_commit(k)
+        if self._writing[1] < shard["episodes"]:
+            return
+        digest = self._writing[0].close()  # the shard's last episode: complete it
+        self._writing = None
+        ds["manifest"]["shards"].append({**shard, "sha256": digest})
+        _update_counts(ds["manifest"], status="in_progress")
+        write_json_atomic(plan.out / MANIFEST, ds["manifest"])
+        total = ds["rendered"] + ds["left"]
+        if self.progress and not sys.stderr.isatty():  # a log gets a line per shard, not a bar
+            rate = ds["rendered"] / max(time.perf_counter() - ds["start"], 1e-9)
+            print(f"render {plan.source.env_id}: {ds['rendered']}/{total} episodes, {rate:.2f} episodes/s, "
+                  f"ETA {ds['left'] / max(rate, 1e-9):.0f} s", file=sys.stderr, flush=True)
+        if not ds["left"]:
+            self._complete(ds)
+
+    def _open_bar(self, ds: dict[str, Any]) -> None:
+        from tqdm import tqdm
+
+        self._bar = tqdm(total=ds["left"], desc=f"render {ds['plan'].source.env_id}", unit="ep",
+                         file=sys.stderr, disable=not (self.progress and sys.stderr.isatty()),
+                         dynamic_ncols=True)
+
+    def _complete(self, ds: dict[str, Any]) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+        _finish(ds["plan"], ds["manifest"])
+        ds["summary"] = RenderSummary(ds["plan"].out, ds["rendered"], ds["kept"])
+        if self.on_done is not None:
+            self.on_done(ds["plan"], ds["summary"])
+
+    def close(self) -> None:
+        if self._reading is not None:
+            self._reading[1].close()
+            self._reading = None
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
 
 
 def _open_output(plan: RenderPlan) -> dict[str, Any]:
@@ -190,95 +304,6 @@ def _update_counts(manifest: dict[str, Any], status: str) -> None:
     manifest["status"] = status
     manifest.pop("status_reason", None)
     manifest["updated"] = utc_now()
-
-
-def _render_shard(plan: RenderPlan, manifest: dict[str, Any], shard: dict[str, Any], renderer: _Renderer,
-                  bar, on_commit=None) -> None:
-    """Render one source shard's episodes, one per worker at a time (the next starts as soon as a
-    worker is free), and write them, in the source's order, as one shard."""
-    env_args = {"env_name": plan.source.env_id, "type": manifest["format"], "env_kwargs": plan.config}
-    out = ShardFile(plan.out / shard["file"], env_args)
-    with h5py.File(plan.source.directory / shard["file"], "r") as f:  # (an error leaves only a .tmp file)
-        data = f["data"]
-        order = [int(key.split("_", 1)[1]) for key in demo_keys(data)]
-        waiting = deque(order)
-        finished: dict[int, tuple] = {}  # demo index -> (episode, result), until its turn
-        room = len(renderer.pool) * BUFFERED_PER_WORKER
-        for k in order:
-            while k not in finished:
-                while waiting and renderer.free_slots() and len(finished) < room:
-                    i = waiting.popleft()
-                    episode = read_episode(data[f"demo_{i}"], images=False)
-                    renderer.submit(renderer.free_slots()[0], i, episode)
-                done = renderer.wait_one()
-                if done is not None:
-                    finished[done[0]] = done[1:]
-            _commit(out, k, *finished.pop(k), bar)
-            if on_commit is not None:
-                on_commit(k)
-    digest = out.close()
-    manifest["shards"].append({**shard, "sha256": digest})
-    _update_counts(manifest, status="in_progress")
-    write_json_atomic(plan.out / MANIFEST, manifest)
-
-
-class _Renderer:
-    """Episodes to the pool's workers, one call per worker at a time. A worker that dies (OOM,
-    segfault) is replaced and its episode re-rendered (the frames depend only on the states), at most
-    MAX_DEATHS times per episode."""
-
-    def __init__(self, pool, env_id: str, config: dict[str, Any]):
-        self.pool, self.env_id, self.config = pool, env_id, config
-        self.running: dict[Any, tuple] = {}  # ref -> (slot, generation, demo index, episode)
-        self.deaths: dict[int, int] = {}
-
-    def free_slots(self) -> list[int]:
-        busy = {slot for slot, *_ in self.running.values()}
-        return [slot for slot in range(len(self.pool)) if slot not in busy]
-
-    def submit(self, slot: int, k: int, episode) -> None:
-        ref = self.pool.actors[slot].render_states.remote(self.env_id, self.config, episode.seed,
-                                                           episode.sim_states, episode.states)
-        self.running[ref] = (slot, self.pool.generations[slot], k, episode)
-
-    def wait_one(self) -> tuple | None:
-        """The next finished episode as (index, episode, result), or None when its worker died (it is
-        re-rendered on a fresh one)."""
-        import ray
-        from ray.exceptions import RayActorError, RayTaskError
-
-        (ref,), _ = ray.wait(list(self.running), num_returns=1)
-        slot, generation, k, episode = self.running.pop(ref)
-        try:
-            return k, episode, ray.get(ref)
-        except RayActorError as exc:
-            deaths = self.deaths[k] = self.deaths.get(k, 0) + 1
-            if deaths > MAX_DEATHS:
-                raise DatasetError(f"demo_{k} (seed {episode.seed}): its worker died {deaths} times "
-                                   f"re-rendering it (last: {type(exc).__name__}); see the Ray worker logs "
-                                   "under /tmp/ray/session_latest/logs") from exc
-            if generation == self.pool.generations[slot]:
-                print(f"worker {slot} died; replacing it and re-rendering demo_{k}", file=sys.stderr)
-                self.pool.replace(slot)
-            self.submit(slot, k, episode)
-            return None
-        except RayTaskError as exc:  # the env raised on the worker: name the episode and the cause
-            cause = exc.cause if isinstance(exc.cause, BaseException) else exc
-            first = (str(cause).strip().splitlines() or [""])[0]
-            raise DatasetError(f"demo_{k} (seed {episode.seed}): re-rendering failed on a worker: "
-                               f"{type(cause).__name__}: {first}") from exc
-
-
-def _commit(out: ShardFile, k: int, episode, result: tuple, bar) -> None:
-    images, error, first_bad = result
-    if first_bad is not None:
-        raise DatasetError(
-            f"demo_{k} (seed {episode.seed}): from step {first_bad} its simulator states give "
-            f"proprioception {error:.3g} away from the recorded obs/state (> {STATE_ATOL:g}); the frames "
-            "would not show what was recorded. Check the env's set_sim_state and that its code matches "
-            "the source's git_sha")
-    out.add(k, dataclasses.replace(episode, images=images))
-    bar.update(1)
 
 
 def _finish(plan: RenderPlan, manifest: dict[str, Any]) -> None:

@@ -2,7 +2,8 @@
 
 The driver asks a `JobSource` for the next episodes whenever a worker has a free slot, waits with
 `ray.wait` for whichever call finishes first, and hands each outcome back to the source (which
-commits it). One call runs a small batch of episodes: a Ray call costs the driver and the worker
+commits it). Expert episodes (`EpisodeJob`: generation, `farm experts`) and re-renders of recorded
+ones (`RenderJob`: `farm render`, one per call) run through it alike. One call runs a small batch of episodes: a Ray call costs the driver and the worker
 1-2 ms of CPU, as much as a twentieth of a short state-only episode, so `BatchSizer` groups
 episodes into calls of about `BATCH_SECONDS` (from each env's measured episode time), while a long
 episode (images) still runs alone; batches shrink as the source runs out of work, and the last
