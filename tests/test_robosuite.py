@@ -151,6 +151,18 @@ def test_nut_assembly_expert_grips_jacos_nut_by_its_frame():
     assert np.abs(nut[:2] - peg[:2]).max() < 0.01 and nut[2] < peg[2], f"nut at {nut}, peg at {peg}"
 
 
+# jaco seed 4 failed gripping the far bar: the nut (yaw -164 degrees) could only be turned to -90 within
+# a quarter turn, which put the far bar and the hand 3.3 cm beyond the peg's centre from the base; the
+# stretched arm tilted the hand 18 degrees and jammed the nut on the peg's top. Gripping the side bar
+# that the same turn brings nearest the base, it fits the nut.
+def test_nut_assembly_expert_grips_a_side_bar_where_the_far_bar_ends_beyond_the_peg():
+    expert, result, nut, peg = _nut_assembly_seed(4, "jaco")
+    grip = expert._grip_local
+    assert grip[0] == expert.side_grip_along and abs(grip[1]) == -expert.frame_bar_x, grip
+    assert result.success, f"seed 4: {result.reason} after {result.steps} steps"
+    assert np.abs(nut[:2] - peg[:2]).max() < 0.01 and nut[2] < peg[2], f"nut at {nut}, peg at {peg}"
+
+
 # iiwa seed 8 failed with the grasp height cleared for the fingertips as they hang open: Robotiq 140's
 # tips swing 7 mm further down while closing, pressed on the table and the fingers stalled 10 cm
 # apart, then closed in the air during the lift. Cleared for their closed depth, they pinch the handle.

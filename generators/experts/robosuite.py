@@ -438,7 +438,7 @@ class PickPlaceCanExpert(StackExpert):
 
 @register_expert("robosuite/*/NutAssemblySquare")
 class NutAssemblySquareExpert(StackExpert):
-    """Pinch the square nut's handle (Jaco: its frame's far bar), lift it above the peg, square it up,
+    """Pinch the square nut's handle (Jaco: a bar of its frame), lift it above the peg, square it up,
     lower it over, let go."""
 
     # 2: grasp height clears the table for long fingertips, Jaco holds still while closing, the nut
@@ -449,7 +449,10 @@ class NutAssemblySquareExpert(StackExpert):
     # for their closed depth, measured by closing them in a scratch copy of the sim; every arm lowers
     # the nut keeping the integral push that held it over the peg (reset, IIWA's hand sagged 1.5 cm
     # toward its base and set the nut on the peg's top).
-    version = "4"
+    # 5: Jaco grips a side bar of the frame, across from the nut's centre of mass, where every quarter
+    # turn within 90 degrees would leave the far bar, and the hand, beyond the peg's centre from the
+    # base (2 of those 16 seeds fitted, 14 now), and its carry ends on a longer stall (seeds 28, 33).
+    version = "5"
 
     clearance = 0.03  # m between the nut's underside and the peg's top while carrying
     slide_depth = 0.04  # m of peg inside the nut when it is let go; it slides the rest itself
@@ -467,12 +470,21 @@ class NutAssemblySquareExpert(StackExpert):
     # 3.2 cm peg 7 mm a side when square, less when the nut is tilted or a little turned).
     lower_align_tol = 0.003
     frame_bar_x = -0.03325  # the frame's far bar (opposite the handle) on the nut's x axis, 8.75 cm long
+    # A side bar is gripped across from the nut's centre of mass, 1.1 cm from its centre toward the
+    # handle: at the bar's middle the nut's weight twisted it about the grip and it fell out early in
+    # the carry (5 of the 16 side-bar seeds). Outcomes are chaotic in this offset: 8, 11, 12.5, 14 and
+    # 17 mm fitted 10, 14, 10, 15 and 11 of those 16 seeds (the exact 10.96 mm, 11).
+    side_grip_along = 0.011
     frame_opening = 0.06  # m between the pads when lowered over the 2.1 cm bar: the thumb over the hole
     # Lowering the nut held by the frame: at the peg the stretched Jaco arm holds its place with a
     # large integral push (kept by every arm); reset, and with the action capped at 0.3, it sagged
     # 1.2 cm back toward the base within 4 steps and set the nut on the peg's edge (13/50 fitted;
     # kept, and moving at up to 0.6, 28/50).
     frame_lower_speed = 0.6
+    # The nut, turning about the hand while the carry starts, kept its distance to the peg from
+    # shrinking for 10 steps (seeds 28 and 33): the carry ended 30 cm short and the nut was let go
+    # beside the peg. A frame grip's carry ends on 40 such steps.
+    frame_carry_stall_steps = 40
 
     def build_phases(self) -> list[Phase]:
         rs = self.env.rs
@@ -483,9 +495,10 @@ class NutAssemblySquareExpert(StackExpert):
         peg_top = self.body_pos(peg)[2] + rs.sim.model.geom_size[peg_geom][2]
         nut_half_height = 0.01  # the nut's boxes are 2 cm thick (robosuite's square-nut.xml)
         table_z = float(rs.table_offset[2])
-        self.grasp_rot = self.grasp_rotation(nut)
         self._nut_goal_rot = None
+        self._frame_goal_yaw = None  # set where Jaco grips a side bar: the goal yaw chosen with it
         self._grip_local = self.grip_point(nut, handle)
+        self.grasp_rot = self.grasp_rotation(nut)
         # The tips' depth once closed, not only now: IIWA's swing 7 mm further down while closing,
         # pressed on the table, and the fingers stalled open (5 of its 8 failures). A swing within
         # `tip_swing_slack` is left to the live depth (Jaco's 1 mm: counted, Jaco fitted 21/50, not 28).
@@ -539,7 +552,8 @@ class NutAssemblySquareExpert(StackExpert):
             Phase("lift", self.hold(dz=carry_z - self.body_pos(nut)[2] + 0.02), CLOSE, tol=0.02,
                   max_steps=40),
             Phase("carry", nut_over_peg(carry_z), CLOSE, tol=0.01, max_steps=100, speed=0.6,
-                  rotation=lambda: self.squared_rotation(nut)),
+                  rotation=lambda: self.squared_rotation(nut),
+                  done=(lambda: self.carried(nut_over_peg(carry_z)())) if frame else None),
             Phase("settle", nut_over_peg(carry_z), CLOSE, tol=0.003, max_steps=30,
                   rotation=lambda: self.squared_rotation(nut)),
             Phase("lower", nut_down_peg(peg_top - self.slide_depth), CLOSE, max_steps=60,
@@ -550,6 +564,12 @@ class NutAssemblySquareExpert(StackExpert):
                   rotation=lambda: self.squared_rotation(nut)),
             self.retreat_phase(),
         ]
+
+    def carried(self, target: np.ndarray) -> bool:
+        """The carry's end for a frame grip: the hand at `target`, or no nearer for
+        `frame_carry_stall_steps`."""
+        distance = float(np.linalg.norm(target - self.arm.pos()))
+        return distance < 0.01 or self._stalled(distance, steps=self.frame_carry_stall_steps)
 
     def nut_down(self, nut: int, nut_z: float) -> bool:
         """The nut is at `nut_z`, or has stopped going down (it rests on the peg or slides no further)."""
@@ -591,19 +611,55 @@ class NutAssemblySquareExpert(StackExpert):
         return not self.arm.opposed_pads
 
     def grip_point(self, nut: int, handle: int) -> np.ndarray:
-        """Where (in the nut's frame) the pad centre closes: on the far bar, or on the handle."""
+        """Where (in the nut's frame) the pad centre closes: on a bar of the frame, or on the handle."""
         if self.grips_frame():
-            return np.array([self.frame_bar_x, 0.0, 0.0])
+            return self.frame_bar(nut)
         # Toward the handle's free end: near the nut the fingers touch its frame's corners.
         site = self.env.rs.sim.data.site_xpos[handle] - self.body_pos(nut)
         return self.body_rot(nut).T @ site + [self.grip_outward, 0.0, 0.0]
 
     def grasp_rotation(self, nut: int) -> np.ndarray:
         """Across the handle's width (the nut's y axis) from whichever side is nearer; on the frame,
-        across the bar (the nut's x axis), closing from the thumb in the hole out to the fingers."""
+        closing from the thumb in the hole out to the fingers along the line from the nut's centre
+        through the grip point: across the far bar, 18 degrees off square to a side bar (gripped
+        1.1 cm off its middle; closing square to it fitted 9 of the 16 side-bar seeds, not 14)."""
         if self.grips_frame():
-            return self.arm.top_down_rotation(-self.body_rot(nut)[:, 0])
+            outward = self._grip_local / np.linalg.norm(self._grip_local)
+            return self.arm.top_down_rotation(self.body_rot(nut) @ outward)
         return self.grasp_rotation_for_handle(nut)
+
+    def frame_bar(self, nut: int) -> np.ndarray:
+        """Which of the frame's three free bars (in the nut's frame) Jaco grips: the far one, unless
+        every quarter turn within 90 degrees of the nut's yaw leaves it, and so the hand, on the peg's
+        far side from the robot's base; then the side bar that a turn within 90 degrees brings nearest
+        the base (its goal yaw is kept in `_frame_goal_yaw`).
+
+        On the far side (the far bar turned to -90 degrees, the hand 3.3 cm beyond the peg's centre)
+        the stretched arm lost the nut in the carry or jammed it on the peg: 2 of those 16 seeds
+        fitted, against 26 of the other 34.
+        """
+        x = self.body_rot(nut)[:, 0]
+        yaw = float(np.arctan2(x[1], x[0]))
+        nearest = np.round(yaw / (np.pi / 2)) * (np.pi / 2)
+        peg = self.body_pos(self.env.rs.peg1_body_id)[:2]
+        base = np.asarray(self.env.robot.base_pos, dtype=float)[:2]
+        d = -self.frame_bar_x
+        far = np.array([-d, 0.0, 0.0])
+
+        def reach(bar, goal):
+            c, s_ = np.cos(goal), np.sin(goal)
+            return float(np.linalg.norm(peg + np.array([[c, -s_], [s_, c]]) @ bar[:2] - base))
+
+        turns = [nearest + k * np.pi / 2 for k in (-2, -1, 0, 1, 2)]
+        turns = [g for g in turns if abs(g - yaw) <= np.pi / 2 + 1e-9]
+        if min(reach(far, g) for g in turns) <= float(np.linalg.norm(peg - base)):
+            return far
+        a = self.side_grip_along
+        sides = [np.array([a, d, 0.0]), np.array([a, -d, 0.0])]
+        _, _, side, goal = min((round(reach(sides[i], g), 4), abs(g - yaw), i, g)
+                               for i in (0, 1) for g in turns)
+        self._frame_goal_yaw = float(goal)
+        return sides[side]
 
     def grasp_rotation_for_handle(self, nut: int) -> np.ndarray:
         across = self.body_rot(nut)[:, 1]
@@ -643,7 +699,7 @@ class NutAssemblySquareExpert(StackExpert):
         if self._nut_goal_rot is None:
             x = nut_rot[:, 0]
             yaw = np.arctan2(x[1], x[0])
-            goal_yaw = self.goal_yaw(nut, yaw)
+            goal_yaw = self.goal_yaw(nut, yaw) if self._frame_goal_yaw is None else self._frame_goal_yaw
             self._nut_goal_rot = Rotation.from_rotvec([0.0, 0.0, goal_yaw]).as_matrix()
         return self._nut_goal_rot @ nut_rot.T @ self.arm.rot()
 
