@@ -113,9 +113,9 @@ def render_datasets(plans: list[RenderPlan], pool_size: int, *, progress: bool =
             if on_pool is not None:
                 on_pool(pool)
             source.room = len(pool) * BUFFERED_PER_WORKER
-            # One episode per call and per worker at a time: an image episode is seconds of work, and
-            # the next one goes to whichever worker is free first.
-            run_episodes(pool, source, in_flight_per_worker=1, max_retries=MAX_DEATHS, batch_size=1)
+            # One episode per call (an image episode is seconds of work); a second one queued on each
+            # worker, so that it starts while the driver writes the first one's frames.
+            run_episodes(pool, source, in_flight_per_worker=2, max_retries=MAX_DEATHS, batch_size=1)
     except KeyboardInterrupt:
         if owned and pool is not None:
             pool.close(graceful=False)  # nobody waits for the episodes in flight
