@@ -40,9 +40,10 @@ ACTOR_DEFAULTS: dict[str, Any] = {
 # Workers run at the driver's priority (worker_niceness 0: no increment over the niceness they
 # inherit) instead of Ray's default +15, at which any ordinary process in the same session or
 # container (a training job, a compile, a second farm command) takes the cores from them. With one
-# busy nice-0 process beside it, 2 workers on 2 cores made 26-29 episodes/s at +15 and 35-44 at 0
-# (reach-v3, benchmarks/worker_priority.py); on an idle machine the two were within 2%. To run the
-# whole farm at a lower priority, start the command with `nice`: its workers inherit that.
+# busy nice-0 process beside it, 2 workers on 2 cores made 26-29 episodes/s at +15 and 35-50 at 0
+# (reach-v3, benchmarks/worker_priority.py, two runs: 1.48x and 1.73x); on an idle machine the two
+# were the same within the machine's drift (60-71 episodes/s either way). To run the whole farm at
+# a lower priority, start the command with `nice`: its workers inherit that.
 LOCAL_SYSTEM_CONFIG: dict[str, Any] = {"max_direct_call_object_size": 8 * 2**20, "worker_niceness": 0}
 
 
