@@ -221,6 +221,27 @@ def test_door_expert_leans_a_wide_hand_clear_of_the_panel():
     assert result.success, f"seed 19: {result.reason} after {result.steps} steps"
 
 
+# sawyer seed 13 failed with the pads aimed at the handle's live position: a fingertip landed on the
+# lever while descending and pushed it down, the hand chased it, and the fingers closed beside the
+# lever turned 1.3 rad. Aimed at the lever turned back to at most 0.3 rad, the lever springs back
+# before the fingers close on it, and the door opens.
+def test_door_expert_grasps_the_lever_near_its_rest():
+    env_id = "robosuite/sawyer/Door"
+    env = envs.make(env_id, render_images=False)
+    expert = expert_for(env_id)
+    obs, info = env.reset(seed=13)
+    expert.reset(env, 13)
+    turn_at_grasp, success, done = None, False, False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(expert.act(obs, env))
+        if turn_at_grasp is None and expert.phase == "turn":
+            turn_at_grasp = abs(expert.handle_turn())
+        success, done = success or bool(info["success"]), terminated or truncated
+    env.close()
+    assert turn_at_grasp is not None and turn_at_grasp < 0.4, f"lever at {turn_at_grasp} rad when grasped"
+    assert success, "seed 13: the door did not open"
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "env_id", [f"robosuite/{arm}/{task}" for task in TARGET_TASKS for arm in ARMS]

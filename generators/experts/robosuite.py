@@ -725,7 +725,9 @@ class DoorExpert(RobosuiteWaypointExpert):
     # sense nearer the hand's and lean away from the door.
     # 3: a hand whose palm would press on the panel at that lean (Panda's) leans further, as far as
     # its measured rigid geometry needs to clear the panel; the other arms are unchanged.
-    version = "3"
+    # 4: up to the grasp, two-pad hands aim at the lever turned back to at most `aim_turn`: a lever
+    # a fingertip pushes down springs back instead of being chased down; Jaco is unchanged.
+    version = "4"
 
     turn_step = 0.25  # rad ahead on the lever's arc per step
     pull_step = 0.08  # rad ahead on the door's arc per step
@@ -734,6 +736,14 @@ class DoorExpert(RobosuiteWaypointExpert):
     # that far upright, though, brings most wrists down onto the handle's base, so 1.0 comes first.
     unlocked_at = 1.0
     latch_clear = 1.3
+    # Lever turn (rad) the approach, descent and grasp follow. Aimed at the live handle, Sawyer's
+    # leading fingertip (the pads 1.5 cm off the lever's centre across it) landed on the lever and
+    # pushed it down, the hand chased it and the fingers closed on it turned 1.2-1.3 rad (seeds 13,
+    # 27), where it slipped out of the pads at its 1.57 rad end stop. Panda's fingers turn it 0.14 rad
+    # while closing on it: aimed at its rest (0) they closed on its top edge (4 of 44 opened). The
+    # other two-pad hands turn it at most 0.18 rad before the turn (seeds 0-49), so they keep the
+    # live aim; Jaco's closing fingers turn it up to -0.96 rad and it keeps the live aim too.
+    aim_turn = 0.3
     stuck_steps = 30  # pull steps without the door opening further before turning on
     hover_margin = 0.015  # m between the fingertips and the lever's top while lining up over it
     curled_hover = 0.07  # m, pads over the lever for Jaco's curled fingers (version 1's approach)
@@ -764,7 +774,7 @@ class DoorExpert(RobosuiteWaypointExpert):
         hover = self.hover_height() if self.arm.opposed_pads else self.curled_hover
 
         def at_handle(dz):
-            return lambda: self.arm.site_target_for_pads(self.handle_pos() + [0, 0, dz], self.grasp_rot)
+            return lambda: self.arm.site_target_for_pads(self.lever_aim_pos() + [0, 0, dz], self.grasp_rot)
 
         def upright(turn, pull):
             return lambda: self.lever_pose(turn(), pull, follow=False)[0]
@@ -853,6 +863,15 @@ class DoorExpert(RobosuiteWaypointExpert):
 
     def handle_pos(self) -> np.ndarray:
         return self.env.rs.sim.data.site_xpos[self._handle].copy()
+
+    def lever_aim_pos(self) -> np.ndarray:
+        """Where the pads go before the turn: the handle site, for a two-pad hand with the lever turned
+        back to at most `aim_turn` (its spring pulls it back to 0 once nothing presses it)."""
+        turn = self.handle_turn()
+        excess = np.sign(turn) * max(0.0, abs(turn) - self.aim_turn) if self.arm.opposed_pads else 0.0
+        if excess == 0.0:
+            return self.handle_pos()
+        return self.about_joint(self.handle_pos(), self._latch, -excess)
 
     def joint_axis(self, joint: int) -> np.ndarray:
         return self.env.rs.sim.data.xaxis[joint].copy()
