@@ -125,7 +125,21 @@ def render_datasets(plans: list[RenderPlan], pool_size: int, *, progress: bool =
         source.close()
         if owned and pool is not None:
             pool.close()
-    return [ds["summary"] for ds in source.datasets]
+    return [ds.summary for ds in source.datasets]
+
+
+@dataclass
+class _Output:
+    """One dataset of a render run: its plan, its output manifest, the source shards still to render."""
+
+    plan: RenderPlan
+    manifest: dict[str, Any]
+    todo: list[dict[str, Any]]
+    kept: int  # output shards a previous run completed
+    left: int  # episodes still to write
+    rendered: int = 0
+    start: float | None = None  # when its first episode was sent to a worker
+    summary: RenderSummary | None = None  # once it is finished
 
 
 class _RenderSource:
@@ -140,11 +154,10 @@ class _RenderSource:
     def __init__(self, progress: bool, on_commit, on_done):
         self.progress, self.on_commit, self.on_done = progress, on_commit, on_done
         self.room = BUFFERED_PER_WORKER
-        self.datasets: list[dict[str, Any]] = []  # plan, manifest, shards to do, episodes rendered
+        self.datasets: list[_Output] = []
         self.order: deque[tuple[int, int, int]] = deque()  # (dataset, shard, demo index) to submit
         self.pending: deque[tuple[int, int, int]] = deque()  # submitted, not yet written, in order
-        self.finished: dict[int, Any] = {}  # sequence number -> finished episode, until its turn
-        self._submitted = 0
+        self.finished: dict[tuple[int, int, int], Any] = {}  # finished episodes waiting for their turn
         self._reading: tuple[Path, h5py.File] | None = None
         self._writing: list | None = None  # [output ShardFile, episodes written into it]
         self._bar = None
@@ -153,15 +166,14 @@ class _RenderSource:
         done = {s["file"] for s in manifest["shards"]}
         todo = [s for s in plan.source.manifest["shards"] if s["file"] not in done]
         d = len(self.datasets)
-        ds = {"plan": plan, "manifest": manifest, "todo": todo, "rendered": 0, "start": None, "summary": None,
-              "kept": len(plan.source.manifest["shards"]) - len(todo),
-              "left": sum(s["episodes"] for s in todo)}
+        ds = _Output(plan, manifest, todo, kept=len(plan.source.manifest["shards"]) - len(todo),
+                     left=sum(s["episodes"] for s in todo))
         self.datasets.append(ds)
         for i, shard in enumerate(todo):
             with h5py.File(plan.source.directory / shard["file"], "r") as f:
                 keys = demo_keys(f["data"])
             self.order.extend((d, i, int(key.split("_", 1)[1])) for key in keys)
-        if not ds["left"]:
+        if not ds.left:
             self._complete(ds)
 
     def jobs_left(self) -> int:
@@ -173,19 +185,18 @@ class _RenderSource:
         d, i, k = item = self.order.popleft()
         self.pending.append(item)
         ds = self.datasets[d]
-        plan = ds["plan"]
-        if ds["start"] is None:
-            ds["start"] = time.perf_counter()  # its rate counts from its first episode's start
+        plan = ds.plan
+        if ds.start is None:
+            ds.start = time.perf_counter()  # its rate counts from its first episode's start
         episode = read_episode(self._source_shard(d, i)["data"][f"demo_{k}"], images=False)
-        self._submitted += 1
-        return RenderJob(plan.source.env_id, plan.config, episode, tag=(self._submitted - 1, item))
+        return RenderJob(plan.source.env_id, plan.config, episode, tag=item)
 
     def on_retry(self, job: RenderJob, error: str) -> None:
         pass  # the scheduler said which worker died; the episode renders again, on a fresh one
 
     def on_outcome(self, outcome: EpisodeOutcome) -> None:
-        sequence, (d, i, k) = outcome.job.tag
-        seed = outcome.job.seed
+        item = outcome.job.tag  # (dataset, shard, demo index)
+        k, seed = item[2], outcome.job.seed
         if outcome.failed_with_error:
             cause = (outcome.result.reason[len(ERROR_PREFIX):].strip().splitlines() or [""])[0]
             raise DatasetError(f"demo_{k} (seed {seed}): re-rendering failed on a worker: {cause}")
@@ -193,15 +204,14 @@ class _RenderSource:
             raise DatasetError(f"demo_{k} (seed {seed}): {outcome.result.reason}; the frames would not show "
                                "what was recorded. Check the env's set_sim_state and that its code matches "
                                "the source's git_sha")
-        self.finished[sequence] = outcome.episode
-        first = self._submitted - len(self.pending)  # the sequence number of pending[0]
-        while first in self.finished:
-            self._write(self.pending.popleft(), self.finished.pop(first))
-            first += 1
+        self.finished[item] = outcome.episode
+        while self.pending and self.pending[0] in self.finished:  # written in order
+            ready = self.pending.popleft()
+            self._write(ready, self.finished.pop(ready))
 
     def _source_shard(self, d: int, i: int) -> h5py.File:
         ds = self.datasets[d]
-        path = ds["plan"].source.directory / ds["todo"][i]["file"]
+        path = ds.plan.source.directory / ds.todo[i]["file"]
         if self._reading is None or self._reading[0] != path:
             if self._reading is not None:
                 self._reading[1].close()
@@ -211,17 +221,17 @@ class _RenderSource:
     def _write(self, item: tuple[int, int, int], episode) -> None:
         d, i, k = item
         ds = self.datasets[d]
-        plan, shard = ds["plan"], ds["todo"][i]
+        plan, shard = ds.plan, ds.todo[i]
         if self._writing is None:
-            env_args = {"env_name": plan.source.env_id, "type": ds["manifest"]["format"],
+            env_args = {"env_name": plan.source.env_id, "type": ds.manifest["format"],
                         "env_kwargs": plan.config}
             self._writing = [ShardFile(plan.out / shard["file"], env_args), 0]
             if self._bar is None:
                 self._open_bar(ds)
         self._writing[0].add(k, episode)
         self._writing[1] += 1
-        ds["rendered"] += 1
-        ds["left"] -= 1
+        ds.rendered += 1
+        ds.left -= 1
         self._bar.update(1)
         if self.on_commit is not None:
             self.on_commit(k)
@@ -229,32 +239,32 @@ class _RenderSource:
             return
         digest = self._writing[0].close()  # the shard's last episode: complete it
         self._writing = None
-        ds["manifest"]["shards"].append({**shard, "sha256": digest})
-        _update_counts(ds["manifest"], status="in_progress")
-        write_json_atomic(plan.out / MANIFEST, ds["manifest"])
-        total = ds["rendered"] + ds["left"]
+        ds.manifest["shards"].append({**shard, "sha256": digest})
+        _update_counts(ds.manifest, status="in_progress")
+        write_json_atomic(plan.out / MANIFEST, ds.manifest)
+        total = ds.rendered + ds.left
         if self.progress and not sys.stderr.isatty():  # a log gets a line per shard, not a bar
-            rate = ds["rendered"] / max(time.perf_counter() - ds["start"], 1e-9)
-            print(f"render {plan.source.env_id}: {ds['rendered']}/{total} episodes, {rate:.2f} episodes/s, "
-                  f"ETA {ds['left'] / max(rate, 1e-9):.0f} s", file=sys.stderr, flush=True)
-        if not ds["left"]:
+            rate = ds.rendered / max(time.perf_counter() - ds.start, 1e-9)
+            print(f"render {plan.source.env_id}: {ds.rendered}/{total} episodes, {rate:.2f} episodes/s, "
+                  f"ETA {ds.left / max(rate, 1e-9):.0f} s", file=sys.stderr, flush=True)
+        if not ds.left:
             self._complete(ds)
 
-    def _open_bar(self, ds: dict[str, Any]) -> None:
+    def _open_bar(self, ds: _Output) -> None:
         from tqdm import tqdm
 
-        self._bar = tqdm(total=ds["left"], desc=f"render {ds['plan'].source.env_id}", unit="ep",
+        self._bar = tqdm(total=ds.left, desc=f"render {ds.plan.source.env_id}", unit="ep",
                          file=sys.stderr, disable=not (self.progress and sys.stderr.isatty()),
                          dynamic_ncols=True)
 
-    def _complete(self, ds: dict[str, Any]) -> None:
+    def _complete(self, ds: _Output) -> None:
         if self._bar is not None:
             self._bar.close()
             self._bar = None
-        _finish(ds["plan"], ds["manifest"])
-        ds["summary"] = RenderSummary(ds["plan"].out, ds["rendered"], ds["kept"])
+        _finish(ds.plan, ds.manifest)
+        ds.summary = RenderSummary(ds.plan.out, ds.rendered, ds.kept)
         if self.on_done is not None:
-            self.on_done(ds["plan"], ds["summary"])
+            self.on_done(ds.plan, ds.summary)
 
     def close(self) -> None:
         if self._reading is not None:

@@ -3,9 +3,9 @@
 The driver asks a `JobSource` for the next episodes whenever a worker has a free slot, waits with
 `ray.wait` for whichever call finishes first, and hands each outcome back to the source (which
 commits it). Expert episodes (`EpisodeJob`: generation, `farm experts`) and re-renders of recorded
-ones (`RenderJob`: `farm render`, one per call) run through it alike. One call runs a small batch of episodes: a Ray call costs the driver and the worker
-1-2 ms of CPU, as much as a twentieth of a short state-only episode, so `BatchSizer` groups
-episodes into calls of about `BATCH_SECONDS` (from each env's measured episode time), while a long
+ones (`RenderJob`: `farm render`, one per call) run through it alike. One call runs a small batch
+of episodes: a Ray call costs the driver and the worker 1-2 ms of CPU, as much as a twentieth of a
+short state-only episode, so `BatchSizer` groups episodes into calls of about `BATCH_SECONDS` (from each env's measured episode time), while a long
 episode (images) still runs alone; batches shrink as the source runs out of work, and the last
 ones are not queued behind a busy worker, so that no worker idles at the end. A worker that dies
 (`kill -9`, segfault, OOM) is detected by the `RayActorError` of its calls: it is replaced by a
