@@ -3,21 +3,21 @@
 The driver asks a `JobSource` for the next episodes whenever a worker has a free slot, waits with
 `ray.wait` for whichever call finishes first, and hands each outcome back to the source (which
 commits it). Expert episodes (`EpisodeJob`: generation, `farm experts`) and re-renders of recorded
-ones (`RenderJob`: `farm render`, one per call) run through it alike. One call runs a small batch
-of episodes: a Ray call costs the driver and the worker 1-2 ms of CPU, as much as a twentieth of a
-short state-only episode, so `BatchSizer` groups episodes into calls of about `BATCH_SECONDS` (from each env's measured episode time), while a long
-episode (images) still runs alone; batches shrink as the source runs out of work, and the last
-ones are not queued behind a busy worker, so that no worker idles at the end. A worker that dies
-(`kill -9`, segfault, OOM) is detected by the `RayActorError` of its calls: it is replaced by a
-fresh actor and every episode of each of its unfinished batches is re-run (alone, so that an
-episode which kills its worker takes no batch-mates down with it again), same seed, at most
-`max_retries` times (only the episodes of the call it was running count against that: an actor
-runs its calls in order, so those queued behind it never started); nothing is lost and, because
-Ray itself never retries (`max_task_retries=0` in cluster.ACTOR_DEFAULTS) and a batch's outcomes
-arrive together or not at all, nothing runs twice to completion. An episode whose worker died
-more than `max_retries` times (a seed that crashes its simulator every time) is handed back as a
-failed outcome whose reason says so, like an episode that raised: the run goes on with the next
-seeds instead of stopping at the same seed on every resume.
+ones (`RenderJob`: `farm render`, one per call) run through it alike. One call runs a small batch of
+episodes: a Ray call costs the driver and the worker 1-2 ms of CPU, as much as a twentieth of a
+short state-only episode, so `BatchSizer` groups episodes into calls of about `BATCH_SECONDS` (from
+each env's measured episode time), while a long episode (images) still runs alone; batches shrink as
+the source runs out of work, and the last ones are not queued behind a busy worker, so that no
+worker idles at the end. A worker that dies (`kill -9`, segfault, OOM) is detected by the
+`RayActorError` of its calls: it is replaced by a fresh actor and every episode of each of its
+unfinished batches is re-run (alone, so that an episode which kills its worker takes no batch-mates
+down with it again), same seed, at most `max_retries` times (only the episodes of the call it was
+running count against that: an actor runs its calls in order, so those queued behind it never
+started); nothing is lost and, because Ray itself never retries (`max_task_retries=0` in
+cluster.ACTOR_DEFAULTS) and a batch's outcomes arrive together or not at all, nothing runs twice to
+completion. An episode whose worker died more than `max_retries` times (a seed that crashes its
+simulator every time) is handed back as a failed outcome whose reason says so, like an episode that
+raised: the run goes on with the next seeds instead of stopping at the same seed on every resume.
 """
 from __future__ import annotations
 
