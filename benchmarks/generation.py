@@ -39,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 os.environ.setdefault("FARM_ENV_MODULES", "envs._template.template")
 
 import envs  # noqa: E402
-from benchmarks.timing import run_together, together, wait_for_go  # noqa: E402
+from benchmarks.timing import emit, run_together, together, wait_for_go  # noqa: E402
 from generators import pipeline  # noqa: E402
 from generators.experts import expert_for, rollout  # noqa: E402
 from generators.recipe import GenerationSettings, plan_envs  # noqa: E402
@@ -304,15 +304,12 @@ def main() -> int:
     report["machine"]["load_avg_at_end"] = os.getloadavg()
     cluster.shutdown()
     report["goals"] = goals(report)
-    text = json.dumps(report, indent=1)
-    print(text)
+    emit(report, args.json)
     load = report["machine"]
     print(f"load average at start {load['load_avg_at_start'][0]:.2f}, "
           f"at end {load['load_avg_at_end'][0]:.2f} ({load['cores']} cores)", file=sys.stderr)
     for name, goal in report["goals"].items():
         print(f"{'met    ' if goal['met'] else 'MISSED '} {name}: {goal['value']}", file=sys.stderr)
-    if args.json:
-        args.json.write_text(text + "\n")
     return 0
 
 

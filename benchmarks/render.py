@@ -14,7 +14,6 @@ cameras (expert + physics + render), to show what re-rendering costs next to gen
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -24,6 +23,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import envs  # noqa: E402
+from benchmarks.timing import emit  # noqa: E402
 from generators.dataset import DatasetWriter, FarmDataset  # noqa: E402
 from generators.experts import expert_for, rollout  # noqa: E402
 from generators.render import plan_render, render_dataset  # noqa: E402
@@ -145,10 +145,7 @@ def main() -> int:
         / best["bare_generate_with_images"]["episodes_per_s"],
     }
     report["machine"]["load_avg_at_end"] = os.getloadavg()
-    text = json.dumps(report, indent=1)
-    print(text)
-    if args.json:
-        args.json.write_text(text + "\n")
+    emit(report, args.json)
     return 0
 
 

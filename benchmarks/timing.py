@@ -5,6 +5,7 @@ import json
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -48,3 +49,11 @@ def together(runs: list[dict], episodes: int) -> dict:
     """Episodes/s and CPU s/episode of runs made at the same time (`wall_s`, `cpu_s` each)."""
     return {"episodes_per_s": episodes / max(r["wall_s"] for r in runs),
             "cpu_s_per_episode": sum(r["cpu_s"] for r in runs) / episodes}
+
+
+def emit(report: dict, json_path: Path | None = None) -> None:
+    """Print a benchmark's report as JSON on stdout, and also write it to `json_path` if given."""
+    text = json.dumps(report, indent=1)
+    print(text)
+    if json_path:
+        json_path.write_text(text + "\n")

@@ -15,7 +15,6 @@ machine's speed reaches both alike.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -27,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import envs  # noqa: E402
 from benchmarks.generation import _settings, bare_loop, farm_run, warm  # noqa: E402
+from benchmarks.timing import emit  # noqa: E402
 from generators.recipe import plan_envs  # noqa: E402
 from generators.scheduling import WorkerPool  # noqa: E402
 
@@ -47,7 +47,7 @@ def stop(procs: list[subprocess.Popen]) -> None:
 
 
 def one_round(env_id: str, config: dict, niceness: int, episodes: int, loads: list[int], seed: int,
-              tmp: Path) -> dict[int, dict]:
+              tmp: Path) -> dict[str, dict[str, float]]:
     """On a fresh local Ray with `worker_niceness=niceness`: for each load, the farm's 2-worker run and
     the bare loop, both beside that many busy processes."""
     import cluster
@@ -65,7 +65,8 @@ def one_round(env_id: str, config: dict, niceness: int, episodes: int, loads: li
                 bare = bare_loop(env_id, config, range(seed, seed + episodes // 2))
             finally:
                 stop(procs)
-            out[load] = {"farm_2_workers": farm["episodes_per_s"], "bare_loop": bare["episodes_per_s"]}
+            out[f"busy_{load}"] = {f"niceness_{niceness}": farm["episodes_per_s"],
+                                   "bare_loop": bare["episodes_per_s"]}
     finally:
         pool.close()
         cluster.shutdown()
@@ -89,20 +90,17 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
             for niceness in (RAY_DEFAULT_NICENESS, 0):
-                result = one_round(args.env, config, niceness, args.episodes, loads, 10_000 * (r + 1), Path(tmp))
+                seed = 10_000 * (r + 1)
+                result = one_round(args.env, config, niceness, args.episodes, loads, seed, Path(tmp))
                 for load, sides in result.items():
                     for side, rate in sides.items():
-                        key = f"niceness_{niceness}" if side == "farm_2_workers" else "bare_loop"
-                        rounds.setdefault(f"busy_{load}", {}).setdefault(key, []).append(round(rate, 2))
+                        rounds.setdefault(load, {}).setdefault(side, []).append(round(rate, 2))
+    best = {load: {side: max(v) for side, v in sides.items()} for load, sides in rounds.items()}
     report = {"env": args.env, "episodes": args.episodes, "rounds": args.rounds, "cores": os.cpu_count(),
-              "episodes_per_s": {load: {side: max(v) for side, v in sides.items()} for load, sides in rounds.items()},
-              "rounds_episodes_per_s": rounds}
-    report["ratios"] = {f"niceness_0_vs_15_{load}": best["niceness_0"] / best[f"niceness_{RAY_DEFAULT_NICENESS}"]
-                        for load, best in report["episodes_per_s"].items()}
-    text = json.dumps(report, indent=1)
-    print(text)
-    if args.json:
-        args.json.write_text(text + "\n")
+              "episodes_per_s": best, "rounds_episodes_per_s": rounds,
+              "ratios": {f"niceness_0_vs_15_{load}": b["niceness_0"] / b[f"niceness_{RAY_DEFAULT_NICENESS}"]
+                         for load, b in best.items()}}
+    emit(report, args.json)
     return 0
 
 
