@@ -5,17 +5,19 @@
         [--scale-env template/planar2/reach] [--json FILE]
 
 Prints one JSON object, every number measured in this run on this machine:
-- `state_only` and `images` (best of --state-repeats / --repeats interleaved rounds): episodes/s
-  of the bare loop (envs.make + expert + rollout, one process, same seeds), of two bare loops at once in two
+- `state_only` and `images` (--state-repeats / --repeats rounds): episodes/s of the bare loop
+  (envs.make + expert + rollout, one process, same seeds), of two bare loops at once in two
   processes (half the seeds each: how far this machine scales two processes), of the farm with 1
   and 2 workers (warm workers: actor start-up and env creation are excluded from both sides, HDF5
-  writing is included on the farm's), their ratios, and the physical bound = cores / CPU seconds
-  per episode of the bare loop (physics + render + expert); CPU seconds per episode of every side
-  and their ratio (`cpu_efficiency_*`), which, unlike wall-clock ratios, do not depend on other
-  load on the machine; on the farm's side split into driver, workers and Ray's own processes
-  (raylet, GCS, agents: not in `cpu_s_per_episode`); the llvmpipe threads of each pool's workers;
-  every round's episodes/s per side (`rounds_episodes_per_s`), which show how much the machine drifted,
-  and `paired_ratios`: each round's farm against the same round's bare loop, and their median.
+  writing is included on the farm's), and the physical bound = cores / CPU seconds per episode of
+  the bare loop (physics + render + expert). `bracketed_ratios`, which the goals use: each farm
+  run against the bare-loop runs just before and after it, per round, and their median (see
+  `compare`); `ratios`: of each side's best run, the bound's included. CPU seconds per episode of
+  every side and their ratio (`cpu_efficiency_*`), which, unlike wall-clock ratios, do not depend
+  on other load on the machine; on the farm's side split into driver, workers and Ray's own
+  processes (raylet, GCS, agents: not in `cpu_s_per_episode`); the llvmpipe threads of each pool's
+  workers; every run's episodes/s per side (`rounds_episodes_per_s`), which show how much the
+  machine drifted.
 - `scale`: the farm on 100 and on 2,000 episodes of a fast env: seconds and CPU per episode and the
   driver's resident memory after each, to show they stay flat.
 - `goals`: each throughput goal with its measured value and whether it was met (also on stderr),
@@ -131,33 +133,52 @@ def _settings(config: dict, episodes: int, seed: int = 0) -> GenerationSettings:
 
 
 def compare(env_id: str, episodes: int, config: dict, tmp: Path, repeats: int) -> dict:
-    """Bare loop vs farm on 1 and 2 workers for one config; the best of `repeats` rounds of each,
-    interleaved, so that load from other processes on the machine disturbs every side alike. Each
-    farm run has its own pool, started and warmed before the clock starts and closed after it: only
-    the measured run's workers are alive, as in `farm generate`."""
+    """Bare loop vs farm on 1 and 2 workers for one config, in `repeats` rounds. A round runs the
+    bare loop, the farm on 1 worker, the bare loop, the farm on 2 workers, the bare loop, and two
+    bare loops at once, so that every farm run lies between two bare-loop runs of the same seeds
+    timed seconds before and after it. Each farm run has its own pool, started and warmed before
+    the clock starts and closed after it: only the measured run's workers are alive, as in
+    `farm generate`.
+
+    `bracketed_ratios` (what the goals use): each farm run's episodes/s over the mean of the two
+    bare-loop runs around it, per round, and their median. This machine's speed drifts by 10-40%
+    within a minute; a ratio of figures timed seconds apart, across the drift, is disturbed by it
+    far less than the ratio of each side's best round (`ratios`, also reported; the bare loop's
+    best is over all its runs, three per round)."""
     best: dict[str, dict] = {}
-    rounds: dict[str, list[float]] = {}  # every round's episodes/s per side: how much the machine drifted
+    rounds: dict[str, list[float]] = {}  # every run's episodes/s per side: how much the machine drifted
+    bracketed: dict[str, list[float]] = {"farm_1_vs_bare": [], "farm_2_vs_bare": [], "farm_2_vs_bound": []}
     render_threads: dict[int, list] = {}
+    cores = os.cpu_count() or 1
+
+    def keep(key: str, run: dict) -> dict:
+        rounds.setdefault(key, []).append(round(run["episodes_per_s"], 3))
+        if key not in best or run["episodes_per_s"] > best[key]["episodes_per_s"]:
+            best[key] = run
+        return run
+
     for r in range(repeats):
-        runs = {"bare_loop": bare_loop(env_id, config, range(episodes)),
-                "two_bare_loops": two_bare_loops(env_id, config, range(episodes))}
+        bare = [keep("bare_loop", bare_loop(env_id, config, range(episodes)))]
         for w in (1, 2):
             pool = WorkerPool(w)
             try:
                 render_threads[w] = ray_get_all(pool, "render_threads")
                 warm(pool, env_id, config, tmp / f"w{w}-{r}")
                 plans = plan_envs([env_id], _settings(config, episodes))
-                runs[f"farm_{w}_workers"] = farm_run(plans, pool, tmp / f"farm{w}-{r}")
+                farm = keep(f"farm_{w}_workers", farm_run(plans, pool, tmp / f"farm{w}-{r}"))
             finally:
                 pool.close()
-        for key, run in runs.items():
-            rounds.setdefault(key, []).append(round(run["episodes_per_s"], 3))
-            if key not in best or run["episodes_per_s"] > best[key]["episodes_per_s"]:
-                best[key] = run
+            bare.append(keep("bare_loop", bare_loop(env_id, config, range(episodes))))
+            around = bare[-2:]
+            rate = float(np.mean([b["episodes_per_s"] for b in around]))
+            bracketed[f"farm_{w}_vs_bare"].append(round(farm["episodes_per_s"] / rate, 3))
+            if w == 2:
+                bound = cores / float(np.mean([b["cpu_s_per_episode"] for b in around]))
+                bracketed["farm_2_vs_bound"].append(round(farm["episodes_per_s"] / bound, 3))
+        keep("two_bare_loops", two_bare_loops(env_id, config, range(episodes)))
     bare = best["bare_loop"]
     result = {**best, "repeats": repeats, "rounds_episodes_per_s": rounds,
               "render_threads_per_worker": render_threads}
-    cores = os.cpu_count() or 1
     bound = cores / bare["cpu_s_per_episode"]
     result["bound_episodes_per_s"] = bound
     result["cores"] = cores
@@ -176,15 +197,8 @@ def compare(env_id: str, episodes: int, config: dict, tmp: Path, repeats: int) -
         "cpu_efficiency_1_worker": bare["cpu_s_per_episode"] / result["farm_1_workers"]["cpu_s_per_episode"],
         "cpu_efficiency_2_workers": bare["cpu_s_per_episode"] / result["farm_2_workers"]["cpu_s_per_episode"],
     }
-    # Each round's farm against that round's bare loop (timed seconds apart, not minutes): less
-    # disturbed by the machine's drift than the ratios of bests above, which the goals use.
-    result["paired_ratios"] = {
-        f"farm_{w}_vs_bare": {"rounds": [round(f / b, 3) for f, b in zip(rounds[f"farm_{w}_workers"],
-                                                                         rounds["bare_loop"])]}
-        for w in (1, 2)
-    }
-    for pair in result["paired_ratios"].values():
-        pair["median"] = float(np.median(pair["rounds"]))
+    result["bracketed_ratios"] = {key: {"rounds": values, "median": float(np.median(values))}
+                                  for key, values in bracketed.items()}
     return result
 
 
@@ -225,10 +239,12 @@ def scale(env_id: str, tmp: Path) -> dict:
 
 # The issue's goals: (what, where in the report, at least / at most).
 GOALS = [
-    ("state-only: 1 worker >= 0.9x the bare loop", ("state_only", "ratios", "farm_1_vs_bare"), 0.9, None),
-    ("state-only: 2 workers >= 1.7x the bare loop", ("state_only", "ratios", "farm_2_vs_bare"), 1.7, None),
-    ("images: 1 worker >= 0.9x the bare loop", ("images", "ratios", "farm_1_vs_bare"), 0.9, None),
-    ("images: 2 workers >= 90% of the bound", ("images", "ratios", "farm_2_vs_bound"), 0.9, None),
+    ("state-only: 1 worker >= 0.9x the bare loop",
+     ("state_only", "bracketed_ratios", "farm_1_vs_bare", "median"), 0.9, None),
+    ("state-only: 2 workers >= 1.7x the bare loop",
+     ("state_only", "bracketed_ratios", "farm_2_vs_bare", "median"), 1.7, None),
+    ("images: 1 worker >= 0.9x the bare loop", ("images", "bracketed_ratios", "farm_1_vs_bare", "median"), 0.9, None),
+    ("images: 2 workers >= 90% of the bound", ("images", "bracketed_ratios", "farm_2_vs_bound", "median"), 0.9, None),
     # "Flat": 2,000 episodes cost at most a quarter more per episode than 100, and the driver grows
     # by less than 64 MB (it holds at most one shard per env, never the whole dataset).
     ("scale: CPU per episode, 2000 vs 100 episodes <= 1.25", ("scale", "cpu_per_episode_ratio_2000_vs_100"),
@@ -273,10 +289,10 @@ def main() -> int:
     parser.add_argument("--image-episodes", type=int, default=10, help="episodes with images per measurement")
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--scale-env", default="template/planar2/reach", help="fast env for the 100 vs 2,000 run")
-    parser.add_argument("--repeats", type=int, default=2, help="rounds with images; the best is reported")
-    # A state-only round takes ~25 s. This machine's speed drifts by 10-40% within a minute, and
-    # the best of 5 rounds is near each side's quiet-moment figure more often than the best of 2.
-    parser.add_argument("--state-repeats", type=int, default=5, help="state-only rounds; the best is kept")
+    parser.add_argument("--repeats", type=int, default=2, help="rounds with images (the goals use their median)")
+    # A state-only round takes ~45 s; the median of 5 bracketed ratios is one run's figure.
+    parser.add_argument("--state-repeats", type=int, default=5,
+                        help="state-only rounds (the goals use their median)")
     parser.add_argument("--skip-scale", action="store_true")
     parser.add_argument("--skip-images", action="store_true")
     parser.add_argument("--json", type=Path, help="also write the JSON here")
