@@ -30,6 +30,12 @@ FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 STATS = "stats.json"
 SHARD_PATTERN = "shard-{:05d}.hdf5"
+# stats.json is computed from the state and action rows the writer committed itself while they take
+# at most this many bytes (float32, per writer, freed when it finishes): reading every episode back
+# from the shards cost the driver ~0.12 ms per episode (reach-v3, 48 steps), all of it after the
+# last episode. A resumed dataset (its earlier rows are on disk only) or a bigger one is read back;
+# the statistics are the same either way (the rows are the float32 arrays the shards hold).
+STATS_ROWS_BYTES = 16 * 2**20
 IMAGE_SUFFIX = "_image"
 
 
@@ -406,6 +412,12 @@ class DatasetWriter:
         }
         self.manifest = self._open(settings, embodiment, instruction, target_episodes, max_attempts)
         self._next_commit = self.manifest["next_attempt"]
+        # (obs/state, actions) of every kept episode, in order, for stats.json; None once they are not
+        # all here (a resumed dataset, or more than STATS_ROWS_BYTES): then finish() reads them back.
+        self._rows: list[tuple[np.ndarray, np.ndarray]] | None = None
+        if self.manifest["counts"]["kept"] == 0:
+            self._rows = []
+        self._rows_bytes = 0
         self.env_args = {"env_name": env_id, "type": FORMAT, "env_kwargs": env_config}
 
     # ---- opening / resuming ----------------------------------------------------------------------
@@ -522,8 +534,16 @@ class DatasetWriter:
         if self._shard is None:
             file = SHARD_PATTERN.format(len(self.manifest["shards"]))
             self._shard = ShardFile(self.directory / file, self.env_args)
+        rows, self._rows = self._rows, None  # until the episode is in both (an interruption: read back)
         self._shard.add(self.manifest["counts"]["kept"] + len(self._buffer), ep)
         self._buffer.append((int(ep.seed), ep.num_samples))
+        if rows is not None:
+            # Copies, as the shard stores them: a view would keep a whole batch's reply buffer alive.
+            pair = np.array(ep.states, np.float32), np.array(ep.actions, np.float32)
+            self._rows_bytes += pair[0].nbytes + pair[1].nbytes
+            if self._rows_bytes <= STATS_ROWS_BYTES:
+                rows.append(pair)
+                self._rows = rows
 
     def flush(self) -> None:
         """Complete the open shard (episodes kept since the last one); update the manifest atomically."""
@@ -565,7 +585,9 @@ class DatasetWriter:
         self.flush()
         m = self.manifest
         if m["counts"]["kept"] > 0:
-            write_json_atomic(self.directory / STATS, compute_stats(FarmDataset(self.directory).state_actions()))
+            rows = iter(self._rows) if self._rows is not None else FarmDataset(self.directory).state_actions()
+            write_json_atomic(self.directory / STATS, compute_stats(rows))
+            self._rows = None  # the memory goes; a second finish() reads the shards
         if m["counts"]["kept"] >= m["target_episodes"]:
             m["status"] = "complete"
         elif self.exhausted:

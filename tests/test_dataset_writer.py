@@ -61,6 +61,33 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path):
     assert _arrays(tmp_path / "full") == _arrays(tmp_path / "cut")
 
 
+def test_stats_come_from_the_committed_rows_and_equal_the_shards_read_back(tmp_path, monkeypatch):
+    from generators import dataset
+    from generators.dataset import STATS, compute_stats
+
+    read_back = []
+    original = FarmDataset.state_actions
+
+    def counted(self):
+        read_back.append(self.directory.name)
+        return original(self)
+
+    monkeypatch.setattr(FarmDataset, "state_actions", counted)
+    _run(_writer(tmp_path / "fresh"))
+    assert read_back == []  # a fresh dataset's stats.json comes from the rows the writer committed
+    stats = json.loads((tmp_path / "fresh" / STATS).read_text())
+    assert stats == json.loads(json.dumps(compute_stats(original(FarmDataset(tmp_path / "fresh")))))
+    assert stats["episodes"] == 6 and stats["samples"] == 24
+    monkeypatch.setattr(dataset, "STATS_ROWS_BYTES", 100)  # the rows of one episode: the rest is read back
+    _run(_writer(tmp_path / "big"))
+    monkeypatch.setattr(dataset, "STATS_ROWS_BYTES", 16 * 2**20)
+    _run(_writer(tmp_path / "cut"), stop_after=3)
+    _run(_writer(tmp_path / "cut"))  # resumed: the first run's rows are on disk only
+    assert read_back == ["big", "cut"]
+    for name in ("big", "cut"):
+        assert json.loads((tmp_path / name / STATS).read_text()) == stats
+
+
 def test_corrupt_shard_is_regenerated_not_kept(tmp_path):
     _run(_writer(tmp_path / "d"))
     before = _arrays(tmp_path / "d")
