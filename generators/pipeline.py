@@ -70,6 +70,7 @@ class EnvGeneration:
         self._started = time.perf_counter()
         self._attempted_at_start = self.writer.attempted
         self.progress = _progress_bar(plan, self.writer, progress_position, progress)
+        self._finished: dict[str, Any] | None = None  # the final manifest, once finish() ran
         self.show_log = progress and self.progress is None
 
     @property
@@ -115,6 +116,10 @@ class EnvGeneration:
             self._kept_waiting.add(index)
         self.writer.add(index, outcome.episode if keep else None)
         self._show()
+        if self.writer.done:
+            # Finished now, not when the last env is: its stats.json and final status are written
+            # while the workers go on with the next env, and a later Ctrl-C leaves it complete.
+            self.finish()
 
     def note_rerun(self) -> None:
         self.reruns += 1
@@ -148,12 +153,14 @@ class EnvGeneration:
         bar.update(w.kept - bar.n)  # update() honours mininterval
 
     def finish(self) -> dict[str, Any]:
-        manifest = self.writer.finish()
-        self._show()
-        if self.progress is not None:
-            self.progress.refresh()
-            self.progress.close()
-        return manifest
+        """Flush, write stats.json and the final status (once: again, the same manifest)."""
+        if self._finished is None:
+            self._finished = self.writer.finish()
+            self._show()
+            if self.progress is not None:
+                self.progress.refresh()
+                self.progress.close()
+        return self._finished
 
 
 def _progress_bar(plan: EnvPlan, writer: DatasetWriter, position: int, enabled: bool):

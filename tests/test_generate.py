@@ -110,6 +110,18 @@ def test_interrupted_run_resumes_to_the_uninterrupted_dataset(reference, pool2, 
     assert _arrays(tmp_path) == _arrays(reference)
 
 
+def test_an_env_is_finished_when_its_target_is_met_not_when_the_run_ends(pool2, tmp_path):
+    seen = []
+
+    def watch(generation):  # called after every committed result, speculative late ones included
+        if generation.writer.done:
+            seen.append((_manifest(tmp_path)["status"], (tmp_path / DIRNAME / "stats.json").exists()))
+
+    summary = pipeline.generate(_plans(), tmp_path, progress=False, on_commit=watch, pool=pool2)
+    assert seen and set(seen) == {("complete", True)}
+    assert summary.manifests[ENV] == _manifest(tmp_path)
+
+
 def test_killed_worker_loses_and_duplicates_nothing(reference, pool2, tmp_path):
     pids, killed = [], []
 
