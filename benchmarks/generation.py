@@ -243,10 +243,13 @@ GOALS = [
      ("state_only", "bracketed_ratios", "farm_1_vs_bare", "median"), 0.9, None),
     ("state-only: 2 workers >= 1.7x the bare loop",
      ("state_only", "bracketed_ratios", "farm_2_vs_bare", "median"), 1.7, None),
-    ("images: 1 worker >= 0.9x the bare loop", ("images", "bracketed_ratios", "farm_1_vs_bare", "median"), 0.9, None),
-    ("images: 2 workers >= 90% of the bound", ("images", "bracketed_ratios", "farm_2_vs_bound", "median"), 0.9, None),
+    ("images: 1 worker >= 0.9x the bare loop",
+     ("images", "bracketed_ratios", "farm_1_vs_bare", "median"), 0.9, None),
+    ("images: 2 workers >= 90% of the bound",
+     ("images", "bracketed_ratios", "farm_2_vs_bound", "median"), 0.9, None),
     # "Flat": 2,000 episodes cost at most a quarter more per episode than 100, and the driver grows
-    # by less than 64 MB (it holds at most one shard per env, never the whole dataset).
+    # by less than 64 MB (it holds at most one open shard per env and, for stats.json, up to
+    # generators.dataset.STATS_ROWS_BYTES of state and action rows; never the whole dataset).
     ("scale: CPU per episode, 2000 vs 100 episodes <= 1.25", ("scale", "cpu_per_episode_ratio_2000_vs_100"),
      None, 1.25),
     ("scale: driver memory growth, 2000 vs 100 episodes <= 64 MB", ("scale", "driver_rss_growth_mb"),
@@ -289,7 +292,8 @@ def main() -> int:
     parser.add_argument("--image-episodes", type=int, default=10, help="episodes with images per measurement")
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--scale-env", default="template/planar2/reach", help="fast env for the 100 vs 2,000 run")
-    parser.add_argument("--repeats", type=int, default=2, help="rounds with images (the goals use their median)")
+    parser.add_argument("--repeats", type=int, default=2,
+                        help="rounds with images (the goals use their median)")
     # A state-only round takes ~45 s; the median of 5 bracketed ratios is one run's figure.
     parser.add_argument("--state-repeats", type=int, default=5,
                         help="state-only rounds (the goals use their median)")
