@@ -45,7 +45,7 @@ demo: setup
 	bash scripts/demo.sh $(DEMO_OUT)
 
 bench: setup
-	for b in benchmarks/*.py; do $(PY) $$b || exit 1; done
+	for b in $$(grep -l '^if __name__ == "__main__":' benchmarks/*.py); do $(PY) $$b || exit 1; done
 
 clean:
 	rm -rf $(VENV) .venv-lerobot .deps out
