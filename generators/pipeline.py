@@ -123,7 +123,8 @@ class EnvGeneration:
 
     def note_rerun(self) -> None:
         self.reruns += 1
-        self.writer.manifest["worker_reruns"] = self.writer.manifest.get("worker_reruns", 0) + 1
+        if self._finished is None:  # (a late, speculative attempt of a finished env is not its dataset's)
+            self.writer.manifest["worker_reruns"] = self.writer.manifest.get("worker_reruns", 0) + 1
 
     def _note_error(self, outcome: EpisodeOutcome) -> None:
         self.errors.append(f"seed {outcome.job.seed}: {outcome.result.reason}")
