@@ -48,17 +48,23 @@ from generators.recipe import GenerationSettings, plan_envs  # noqa: E402
 from generators.scheduling import WorkerPool  # noqa: E402
 
 
-def bare_loop(env_id: str, config: dict, seeds: range, ready=None) -> dict:
+def bare_loop(env_id: str, config: dict, seeds: range, ready=None, env=None) -> dict:
     """Episodes/s and CPU s/episode of one process running the expert on `seeds` (env made beforehand);
-    `ready()`, if given, is called after the set-up and returns when the timed loop may start."""
-    env, expert = envs.make(env_id, **config), expert_for(env_id)
-    rollout(env, expert, seeds[0] + 10_000)  # warm-up: first render, lazy compilation
+    `ready()`, if given, is called after the set-up and returns when the timed loop may start.
+    `env`: an open env of `env_id` with `config`, already warmed, to run in (and leave open); by
+    default one is made, warmed and closed here."""
+    owned = env is None
+    expert = expert_for(env_id)
+    if owned:
+        env = envs.make(env_id, **config)
+        rollout(env, expert, seeds[0] + 10_000)  # warm-up: first render, lazy compilation
     if ready is not None:
         ready()
     wall, cpu = time.perf_counter(), time.process_time()  # process_time counts llvmpipe's render threads
     steps = sum(rollout(env, expert, s)[1].steps for s in seeds)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-    env.close()
+    if owned:
+        env.close()
     return {"episodes_per_s": len(seeds) / wall, "cpu_s_per_episode": cpu / len(seeds),
             "steps_per_episode": steps / len(seeds), "wall_s": wall, "cpu_s": cpu}
 
@@ -157,8 +163,11 @@ def compare(env_id: str, episodes: int, config: dict, tmp: Path, repeats: int) -
             best[key] = run
         return run
 
+    # The bare loop's env is made (and rendered once) here, not before each of its runs.
+    env = envs.make(env_id, **config)
+    rollout(env, expert_for(env_id), 10_000)
     for r in range(repeats):
-        bare = [keep("bare_loop", bare_loop(env_id, config, range(episodes)))]
+        bare = [keep("bare_loop", bare_loop(env_id, config, range(episodes), env=env))]
         for w in (1, 2):
             pool = WorkerPool(w)
             try:
@@ -168,7 +177,7 @@ def compare(env_id: str, episodes: int, config: dict, tmp: Path, repeats: int) -
                 farm = keep(f"farm_{w}_workers", farm_run(plans, pool, tmp / f"farm{w}-{r}"))
             finally:
                 pool.close()
-            bare.append(keep("bare_loop", bare_loop(env_id, config, range(episodes))))
+            bare.append(keep("bare_loop", bare_loop(env_id, config, range(episodes), env=env)))
             around = bare[-2:]
             rate = float(np.mean([b["episodes_per_s"] for b in around]))
             bracketed[f"farm_{w}_vs_bare"].append(round(farm["episodes_per_s"] / rate, 3))
@@ -176,6 +185,7 @@ def compare(env_id: str, episodes: int, config: dict, tmp: Path, repeats: int) -
                 bound = cores / float(np.mean([b["cpu_s_per_episode"] for b in around]))
                 bracketed["farm_2_vs_bound"].append(round(farm["episodes_per_s"] / bound, 3))
         keep("two_bare_loops", two_bare_loops(env_id, config, range(episodes)))
+    env.close()
     bare = best["bare_loop"]
     result = {**best, "repeats": repeats, "rounds_episodes_per_s": rounds,
               "render_threads_per_worker": render_threads}
