@@ -31,11 +31,10 @@ MANIFEST = "manifest.json"
 STATS = "stats.json"
 SHARD_PATTERN = "shard-{:05d}.hdf5"
 # stats.json is computed from the state and action rows the writer committed itself while they take
-# at most this many bytes (float32, per writer, freed when it finishes): reading every episode back
-# from the shards cost the driver ~0.12 ms per episode (a one-off timing, reach-v3, 48 steps), all
-# of it after the last episode. A resumed dataset (its earlier rows are on disk only) or a bigger
-# one is read back; the statistics are the same either way (the rows are the float32 arrays the
-# shards hold).
+# at most this many bytes (float32, per writer, freed when it finishes), instead of opening every
+# episode of every shard again after the last one. A resumed dataset (its earlier rows are on disk
+# only) or a bigger one is read back; the statistics are the same either way (the rows are the
+# float32 arrays the shards hold).
 STATS_ROWS_BYTES = 16 * 2**20
 IMAGE_SUFFIX = "_image"
 
