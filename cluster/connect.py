@@ -5,10 +5,12 @@ Every command that uses Ray calls `connect(address)`; `--address` on the command
 """
 from __future__ import annotations
 
+import contextlib
+import ipaddress
 import logging
 import os
 import socket
-from typing import Any
+from typing import Any, Iterator
 
 # Environment every Ray worker gets: headless rendering, one BLAS/torch thread per worker process
 # (parallelism comes from the number of workers, not threads inside each one).
@@ -88,18 +90,53 @@ def connect(address: str | None = None, num_cpus: int | None = None, **init_kwar
         # "local": always a fresh embedded instance; without it ray.init joins whatever `ray start`
         # cluster this machine runs (and then rejects num_cpus).
         kwargs["address"] = "local"
-        # The embedded instance serves this machine only: keep its traffic on loopback.
+        # The embedded instance serves this machine only: every process of it listens on loopback.
         kwargs["_node_ip_address"] = "127.0.0.1"
         kwargs["_system_config"] = {**LOCAL_SYSTEM_CONFIG, **init_kwargs.pop("_system_config", {})}
     kwargs.update(init_kwargs)
     try:
-        ray.init(**kwargs)
+        with contextlib.nullcontext() if address else _single_machine_node_ip():
+            ray.init(**kwargs)
     except ConnectionError as exc:
         raise ConnectionError(
             f"cannot reach a Ray cluster at {address!r}: {exc}. Start one with `ray start --head` "
             "or omit --address to use a local Ray"
         ) from None
+    if not address:
+        _check_loopback_only()
     return ray.get_runtime_context()
+
+
+@contextlib.contextmanager
+def _single_machine_node_ip() -> Iterator[None]:
+    """Make the Ray started inside this block take 127.0.0.1 as its node IP.
+
+    Ray binds the GCS, the raylet, the object manager, every worker's and the driver's gRPC server
+    and its agents to 127.0.0.1 when that is the node IP, and to all interfaces otherwise. But
+    ray.init (and `ray start`) replace a loopback `node_ip_address` by the machine's routable address
+    (`ray._private.services.resolve_ip_for_localhost`) unless Ray runs in its single-machine mode,
+    the default on macOS and Windows, which Linux gets from RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0. That
+    variable is read once, when ray is imported, so the mode is switched on for this ray.init only;
+    the worker processes get their node IP from the raylet's command line."""
+    from ray._private import ray_constants
+
+    saved = ray_constants.ENABLE_RAY_CLUSTER
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = saved
+
+
+def _check_loopback_only() -> None:
+    """Refuse to run on an embedded Ray that would listen beyond this machine."""
+    import ray
+
+    node_ip = ray.util.get_node_ip_address()
+    if not ipaddress.ip_address(node_ip).is_loopback:
+        ray.shutdown()
+        raise RuntimeError(f"the local Ray took node IP {node_ip}, not loopback, and would listen on every "
+                           "interface; this Ray version is not supported, use the one in requirements.lock")
 
 
 def check_reachable(address: str, timeout_s: float = 5.0) -> None:
