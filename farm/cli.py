@@ -6,8 +6,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
+
+# Before torch is imported by any command: OpenMP threads that wait for work sleep instead of
+# spinning, so training beside generation or evaluation does not burn the cores it waits for.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import farm.commands
 

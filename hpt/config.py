@@ -68,6 +68,7 @@ class ModelConfig:
     diffusion_train_steps: int = 100
     diffusion_inference_steps: int = 10
     encoder: str = "resnet18"  # see hpt.encoders.ENCODERS
+    augment: str = "none"  # training-time image augmentation (hpt.augment.AUGMENTS); rollouts never augment
     embodiments: dict[str, EmbodimentConfig] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -18,6 +19,7 @@ import torch
 from tqdm import tqdm
 
 from generators.dataset import read_manifest
+from hpt.augment import augment_batch, check_augment, default_augment
 from hpt.checkpoint import CONFIG, load_checkpoint, load_train_state, pick_device
 from hpt.config import HEADS, ModelConfig
 from hpt.data import (DomainData, Mixture, check_same_embodiment, fit_normalizers, load_domain_data, open_dataset,
@@ -61,7 +63,8 @@ class TrainConfig:
     num_blocks: int | None = None  # override the size's depth (tiny test models)
     resume: bool = False
     progress: bool = True
-    threads: int | None = None  # torch CPU threads; 1 is fastest on a machine shared with other jobs
+    threads: int | None = None  # torch CPU threads; None: hpt.train.default_threads()
+    augment: str | None = None  # hpt.augment.AUGMENTS; None: shift for a trainable encoder, else none
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -77,6 +80,8 @@ def check_inputs(cfg: TrainConfig) -> None:
         raise ValueError(f"unknown --head {cfg.head!r}; choose one of {', '.join(HEADS)}")
     if cfg.encoder != "none" and cfg.encoder not in ENCODERS:
         raise ValueError(f"unknown --encoder {cfg.encoder!r}; choose one of none, {', '.join(sorted(ENCODERS))}")
+    if cfg.augment is not None and not cfg.resume:
+        check_augment(cfg.augment, cfg.encoder != "none" and not ENCODERS[cfg.encoder].frozen)
     out = Path(cfg.out)
     if (out / CONFIG).is_file() and not cfg.resume:
         raise ValueError(f"--out {out} already holds a checkpoint; pass --resume to continue it, or choose another --out")
@@ -100,8 +105,19 @@ def build_model_config(cfg: TrainConfig, datasets: list[DomainData]) -> ModelCon
     return ModelConfig(
         size=cfg.model, **dims, no_trunk=cfg.no_trunk, head=cfg.head, encoder=cfg.encoder, pooling=cfg.pooling,
         observation_horizon=cfg.observation_horizon, action_horizon=cfg.action_horizon,
-        embodiments=check_same_embodiment(datasets), **cfg.extra,
+        embodiments=check_same_embodiment(datasets), augment=cfg.augment, **cfg.extra,
     )
+
+
+def default_threads() -> int:
+    """Torch CPU threads when --threads is not given: the cores the last minute left idle, at least one.
+
+    The farm trains beside generation and evaluation; an intra-op thread per core then waits for
+    cores that are busy, and (spinning) burns the CPU it waits for. A thread per idle core does not.
+    """
+    cores = os.cpu_count() or 1
+    busy = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+    return max(1, min(cores, int(cores - busy + 0.5)))
 
 
 def lr_factor(step: int, warmup: int, total: int, min_ratio: float) -> float:
@@ -151,12 +167,15 @@ def prepare(cfg: TrainConfig, device: torch.device):
         policy = load_checkpoint(cfg.out, device, optimize=None)
         c = policy.config
         cfg.observation_horizon, cfg.action_horizon, cfg.encoder = c.observation_horizon, c.action_horizon, c.encoder
+        cfg.augment = c.augment
         encoder = policy.encoders["image"] if policy.uses_images else None
     else:
         # check_inputs opened every dataset already; the manifests alone say which have cameras.
         if cfg.encoder != "none" and not any(read_manifest(d).get("cameras") for d in cfg.data):
             cfg.encoder = "none"  # state-only datasets: no vision encoder (nor its weights) is needed
         encoder = build_encoder(cfg.encoder, weights=cfg.encoder_weights)
+        if cfg.augment is None:
+            cfg.augment = default_augment(cfg.encoder, encoder is None or encoder.frozen)
     datasets = [load_domain_data(d, encoder, device, cfg.seed) for d in cfg.data]
     if resumed is not None:
         unknown = sorted({d.domain for d in datasets} - set(policy.config.embodiments))
@@ -188,8 +207,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     check_inputs(cfg)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+    torch.set_num_threads(cfg.threads or default_threads())
     device = pick_device(cfg.device)
     datasets, policy, opt, sched, step = prepare(cfg, device)
     mixture = Mixture(datasets, cfg.batch_size, cfg.seed + step)
@@ -199,11 +217,13 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     params = [p for g in opt.param_groups for p in g["params"]]
     bar = tqdm(total=cfg.steps, initial=step, desc="farm train", disable=not cfg.progress, dynamic_ncols=True)
     rate = None
+    shifts = torch.Generator().manual_seed(cfg.seed + step)
     with open(out / METRICS, "a") as log:
         while step < cfg.steps:
             t0 = time.perf_counter()
             data, rows = mixture.sample()
             batch = to_tensors(data.batch(rows, cfg.observation_horizon, cfg.action_horizon), device)
+            batch = augment_batch(batch, cfg.augment, shifts)
             loss = policy.compute_loss(data.domain, batch)
             opt.zero_grad(set_to_none=True)
             loss.backward()

@@ -35,7 +35,11 @@ def add_arguments(parser) -> None:
     p.add_argument("--num-blocks", type=int, default=None, help="override the trunk depth (tiny models)")
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: cuda when present)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 is fastest on a busy machine)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (default: the cores the last minute left idle, at least 1)")
+    p.add_argument("--augment", default=None, choices=["none", "shift"],
+                   help="training image augmentation: shift = random 4 px shift per sample and camera "
+                        "(default: shift with a trainable encoder such as cnn, none otherwise)")
     p.add_argument("--resume", action="store_true", help="continue --out from its train_state.pt")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--export-trunk", metavar="DIR", help="also write the trained trunk as an official trunk.pth + config.yaml")
@@ -53,7 +57,7 @@ def run(args) -> int:
         freeze_trunk=args.freeze_trunk, no_trunk=args.no_trunk, head=args.head, encoder=args.encoder,
         encoder_weights=args.encoder_weights, pooling=args.pooling, observation_horizon=args.obs_horizon,
         action_horizon=args.action_horizon, num_blocks=args.num_blocks, resume=args.resume,
-        progress=not args.no_progress, threads=args.threads,
+        progress=not args.no_progress, threads=args.threads, augment=args.augment,
     )
     summary = train(cfg)
     if args.export_trunk:
