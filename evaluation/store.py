@@ -3,23 +3,25 @@
     <out>/records.jsonl   one EpisodeRecord per line, appended (and fsync'ed) as episodes end
     <out>/run.json        the settings records depend on (seed, step limit, image size, policies)
     <out>/.lock           held while a `farm eval` writes here, so two runs cannot interleave
+                          (generators.output_lock: the one lock of every output directory)
 
 A re-run reads the records and skips their keys, so nothing is ever run or written twice. A line
-torn by a crash mid-write is cut off when the store is next opened for writing.
+torn by a crash mid-write is cut off when the store is next opened for writing. run.json is written
+once the run has started (`begin`), so a start that fails (no Ray cluster at --address, a worker
+that cannot make an env) leaves no settings behind that a corrected command would be held to.
 """
 from __future__ import annotations
 
-import fcntl
 import json
 import os
 from pathlib import Path
 from typing import Any, Iterator
 
 from evaluation.records import EpisodeKey, EpisodeRecord
+from generators.output_lock import OutputLock, OutputLockedError
 
 RECORDS = "records.jsonl"
 RUN = "run.json"
-LOCK = ".lock"
 
 
 class StoreError(ValueError):
@@ -41,6 +43,19 @@ def read_records(out: str | Path) -> list[EpisodeRecord]:
     return list(seen.values())
 
 
+def torn_last_line(out: str | Path) -> int | None:
+    """The number of the last line of `out`'s records.jsonl if a crash cut it short (read_records
+    ignores it and the next `farm eval` of `out` cuts it off), else None."""
+    path = Path(out) / RECORDS
+    if not path.exists():
+        return None
+    with path.open("rb") as f:
+        data = f.read()
+    if not data or data.endswith(b"\n"):
+        return None
+    return data.count(b"\n") + 1
+
+
 def _complete_lines(path: Path) -> Iterator[tuple[int, str]]:
     with path.open("r", encoding="utf-8") as f:
         for number, line in enumerate(f, 1):
@@ -49,8 +64,18 @@ def _complete_lines(path: Path) -> Iterator[tuple[int, str]]:
 
 
 def read_run_settings(out: str | Path) -> dict[str, Any] | None:
+    """The settings of `out`'s run (run.json), None if it has none."""
     path = Path(out) / RUN
-    return json.loads(path.read_text()) if path.exists() else None
+    if not path.exists():
+        return None
+    try:
+        settings = json.loads(path.read_bytes())
+    except ValueError:  # not UTF-8 or not JSON
+        settings = None
+    if not isinstance(settings, dict):
+        raise StoreError(f"{path}: not a JSON object of run settings (corrupt); delete it if {out} holds no "
+                         "records, or restore it from a backup")
+    return settings
 
 
 class ResultsStore:
@@ -59,18 +84,20 @@ class ResultsStore:
     def __init__(self, out: str | Path, settings: dict[str, Any]):
         self.out = Path(out)
         self.settings = settings
-        self._lock_file = None
+        self._lock = OutputLock(self.out, "farm eval")
         self._records = None
+        self._merged: dict[str, Any] | None = None
         self.done: dict[EpisodeKey, EpisodeRecord] = {}
 
     def __enter__(self) -> "ResultsStore":
-        self.out.mkdir(parents=True, exist_ok=True)
-        self._lock()
+        """Lock the directory, check the settings against its records and read them; writes nothing else."""
         try:
-            self._check_and_write_settings()
-            self._cut_torn_line()
+            self._lock.acquire()
+        except OutputLockedError as exc:
+            raise StoreError(str(exc)) from None
+        try:
             self.done = {r.key: r for r in read_records(self.out)}
-            self._records = (self.out / RECORDS).open("a", encoding="utf-8")
+            self._merged = self._check_settings()
         except BaseException:
             self.__exit__()
             raise
@@ -79,9 +106,18 @@ class ResultsStore:
     def __exit__(self, *exc) -> None:
         if self._records is not None:
             self._records.close()
-        if self._lock_file is not None:
-            fcntl.flock(self._lock_file, fcntl.LOCK_UN)
-            self._lock_file.close()
+            self._records = None
+        self._lock.release()
+
+    def begin(self) -> None:
+        """The run has started: write its settings and open the records for appending (once)."""
+        if self._records is not None:
+            return
+        tmp = self.out / (RUN + ".tmp")
+        tmp.write_text(json.dumps(self._merged, indent=1, sort_keys=True))
+        os.replace(tmp, self.out / RUN)
+        self._cut_torn_line()
+        self._records = (self.out / RECORDS).open("a", encoding="utf-8")
 
     def append(self, record: EpisodeRecord) -> bool:
         """Write `record` unless its key is already stored; returns whether it was written."""
@@ -99,32 +135,21 @@ class ResultsStore:
                 new.setdefault(record.key, record)
         if not new:
             return []
+        self.begin()
         self._records.write("".join(json.dumps(r.to_json(), sort_keys=True) + "\n" for r in new.values()))
         self._records.flush()
         os.fsync(self._records.fileno())
         self.done.update(new)
         return list(new.values())
 
-    def _lock(self) -> None:
-        self._lock_file = (self.out / LOCK).open("w")
-        try:
-            fcntl.flock(self._lock_file, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            self._lock_file.close()
-            self._lock_file = None
-            raise StoreError(f"{self.out} is in use by another `farm eval`; wait for it or use another --out") from None
-
-    def _check_and_write_settings(self) -> None:
-        old = read_run_settings(self.out)
-        if old is not None:
-            check_compatible(self.out, old, self.settings)
-            policies = {**old.get("policies", {}), **self.settings.get("policies", {})}
-            merged = {**old, **self.settings, "policies": policies}
-        else:
-            merged = self.settings
-        tmp = self.out / (RUN + ".tmp")
-        tmp.write_text(json.dumps(merged, indent=1, sort_keys=True))
-        os.replace(tmp, self.out / RUN)
+    def _check_settings(self) -> dict[str, Any]:
+        """The settings to write: this run's, merged with those of the records already here."""
+        old = read_run_settings(self.out) if self.done else None  # no records: nothing to be compatible with
+        if old is None:
+            return self.settings
+        check_compatible(self.out, old, self.settings)
+        policies = {**old.get("policies", {}), **self.settings.get("policies", {})}
+        return {**old, **self.settings, "policies": policies}
 
     def _cut_torn_line(self) -> None:
         path = self.out / RECORDS

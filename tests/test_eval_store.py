@@ -56,8 +56,8 @@ def test_incompatible_settings_are_refused_before_anything_runs(tmp_path):
     with pytest.raises(StoreError, match=r"max_steps=None, this run asks max_steps=50"):
         ResultsStore(tmp_path, {**SETTINGS, "max_steps": 50}).__enter__()
     ckpt = {**SETTINGS, "policies": {"ckpt": {"kind": "checkpoint", "sha256": "aa"}}}
-    with ResultsStore(tmp_path, ckpt):
-        pass  # a new policy joins the run
+    with ResultsStore(tmp_path, ckpt) as store:
+        store.begin()  # a new policy joins the run once it has started
     other = {**SETTINGS, "policies": {"ckpt": {"kind": "checkpoint", "sha256": "bb"}}}
     with pytest.raises(StoreError, match="policy name 'ckpt' was"):
         ResultsStore(tmp_path, other).__enter__()
@@ -79,3 +79,30 @@ def test_records_that_finish_together_share_one_fsync_and_round_trip(tmp_path, m
         assert store.append_group([]) == [] and len(synced) == 1
     back = {r.seed: r for r in read_records(tmp_path)}
     assert sorted(back) == [0, 3, 4] and back[3] == first and back[4].status == SIM_ERROR
+
+
+def test_a_store_opened_for_a_run_that_never_started_writes_nothing(tmp_path):
+    out = tmp_path / "run"
+    with ResultsStore(out, SETTINGS):
+        pass  # e.g. Ray could not be reached: the run never began
+    assert not out.exists()
+    with ResultsStore(out, {**SETTINGS, "base_seed": 5}) as store:  # so another seed is not refused
+        assert store.append(_record(5))
+    assert json.loads((out / "run.json").read_text())["base_seed"] == 5
+
+
+def test_report_says_that_it_left_out_a_torn_last_line(tmp_path, capsys):
+    from farm.cli import main
+
+    with ResultsStore(tmp_path, SETTINGS) as store:
+        store.append(_record(0))
+        store.append(_record(1))
+    assert main(["report", str(tmp_path)]) == 0
+    assert "incomplete" not in capsys.readouterr().err
+    with (tmp_path / RECORDS).open("a") as f:
+        f.write('{"policy": "expert", "env": "templ')  # the process died mid-write
+    assert main(["report", str(tmp_path)]) == 0
+    captured = capsys.readouterr()
+    assert f"warning: {tmp_path / RECORDS}:3: the last line is incomplete" in captured.err
+    assert "Re-running the same `farm eval` command removes it" in captured.err
+    assert "| expert | template/planar2/reach | 100.0 | 34.2-100.0 | 2 |" in captured.out  # the complete two
