@@ -23,8 +23,10 @@ def _write_atomic(path: Path, write) -> None:
     os.replace(tmp, path)
 
 
-def save_checkpoint(policy, directory: str | os.PathLike, train_state: dict[str, Any] | None = None) -> Path:
-    """Write the policy (and optionally the optimiser/scheduler state) to `directory`."""
+def save_checkpoint(policy, directory: str | os.PathLike, train_state: dict[str, Any] | None = None,
+                    trained_on: dict[str, Any] | None = None) -> Path:
+    """Write the policy (and optionally the optimiser/scheduler state) to `directory`; `trained_on`
+    (hpt.provenance) goes into config.json."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().contiguous().cpu() for k, v in policy.state_dict().items()}
@@ -35,6 +37,8 @@ def save_checkpoint(policy, directory: str | os.PathLike, train_state: dict[str,
         _write_atomic(d / TRAIN_STATE, lambda p: torch.save(train_state, p))
     # config.json last: a directory with a config.json is a complete checkpoint.
     config = {"format": FORMAT, "format_version": FORMAT_VERSION, "model": policy.config.to_json()}
+    if trained_on is not None:
+        config["trained_on"] = trained_on
     _write_atomic(d / CONFIG, lambda p: p.write_text(json.dumps(config, indent=1)))
     return d
 

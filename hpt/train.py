@@ -20,13 +20,14 @@ from tqdm import tqdm
 
 from generators.dataset import read_manifest
 from hpt.augment import augment_batch, check_augment, default_augment
-from hpt.checkpoint import CONFIG, load_checkpoint, load_train_state, pick_device
+from hpt.checkpoint import CONFIG, load_checkpoint, load_train_state, pick_device, save_checkpoint
 from hpt.config import HEADS, ModelConfig
 from hpt.data import (DomainData, Mixture, check_same_embodiment, fit_normalizers, load_domain_data, open_dataset,
                       to_tensors)
 from hpt.encoders import ENCODERS, build_encoder
 from hpt.plots import plot_losses
 from hpt.policy import Policy
+from hpt.provenance import read_training_record, training_record
 from hpt.transfer import init_kind, init_trunk_dims, load_init
 
 METRICS = "metrics.jsonl"
@@ -196,9 +197,9 @@ def prepare(cfg: TrainConfig, device: torch.device):
     return datasets, policy, opt, sched, step
 
 
-def save(policy: Policy, cfg: TrainConfig, opt, sched, step: int, history: list[dict]) -> None:
-    policy.save(cfg.out, {"step": step, "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                          "train_config": asdict(cfg)})
+def save(policy: Policy, cfg: TrainConfig, opt, sched, step: int, history: list[dict], trained_on: dict) -> None:
+    save_checkpoint(policy, cfg.out, {"step": step, "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                                      "train_config": asdict(cfg)}, trained_on=trained_on)
     plot_losses(history, Path(cfg.out) / "loss_curve.png")
 
 
@@ -209,6 +210,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     np.random.seed(cfg.seed)
     torch.set_num_threads(cfg.threads or default_threads())
     device = pick_device(cfg.device)
+    trained_on = training_record(cfg.data, cfg.init, read_training_record(cfg.out) if cfg.resume else None)
     datasets, policy, opt, sched, step = prepare(cfg, device)
     mixture = Mixture(datasets, cfg.batch_size, cfg.seed + step)
     out = Path(cfg.out)
@@ -243,7 +245,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
             bar.set_postfix(loss=f"{record['loss']:.4f}", samples_s=f"{rate:.0f}")
             bar.update(1)
             if step % cfg.save_every == 0 or step == cfg.steps:
-                save(policy, cfg, opt, sched, step, history)
+                save(policy, cfg, opt, sched, step, history, trained_on)
     bar.close()
     losses = [h["loss"] for h in history]
     k = max(1, min(10, len(losses) // 5))
