@@ -94,9 +94,17 @@ def connect(address: str | None = None, num_cpus: int | None = None, **init_kwar
         kwargs["_node_ip_address"] = "127.0.0.1"
         kwargs["_system_config"] = {**LOCAL_SYSTEM_CONFIG, **init_kwargs.pop("_system_config", {})}
     kwargs.update(init_kwargs)
+    from ray.exceptions import AuthenticationError
+
+    # A loopback --address names a cluster on this machine, which may listen on loopback only (see
+    # docs/cluster.md): Ray must not turn that address into the machine's routable one either.
+    on_this_machine = not address or _is_loopback_address(address)
     try:
-        with contextlib.nullcontext() if address else _single_machine_node_ip():
+        with _single_machine_node_ip() if on_this_machine else contextlib.nullcontext():
             ray.init(**kwargs)
+    except AuthenticationError as exc:
+        raise ConnectionError(f"the Ray cluster at {address!r} refused this machine's authentication token: "
+                              f"{exc}") from None
     except ConnectionError as exc:
         raise ConnectionError(
             f"cannot reach a Ray cluster at {address!r}: {exc}. Start one with `ray start --head` "
@@ -126,6 +134,17 @@ def _single_machine_node_ip() -> Iterator[None]:
         yield
     finally:
         ray_constants.ENABLE_RAY_CLUSTER = saved
+
+
+def _is_loopback_address(address: str) -> bool:
+    """Whether a HOST:PORT (or ray://HOST:PORT) address names this machine's loopback interface."""
+    host = address.split("://", 1)[-1].rpartition(":")[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def _check_loopback_only() -> None:

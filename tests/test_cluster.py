@@ -1,4 +1,5 @@
 import os
+import secrets
 import socket
 import subprocess
 import sys
@@ -28,20 +29,32 @@ def test_malformed_address_and_num_cpus_with_cluster_are_rejected():
 
 
 @pytest.mark.slow
-def test_connects_to_an_existing_cluster(tmp_path):
-    """`--address` joins a cluster started with `ray start --head` (loopback only)."""
+def test_connects_to_a_loopback_only_cluster_with_its_token_only(tmp_path):
+    """`--address 127.0.0.1:PORT` joins a single-machine cluster whose every process listens on
+    loopback (docs/cluster.md), with the cluster's token; a wrong token is refused, naming the fix."""
+    from test_loopback import exposed, listeners
+
     port = _free_port()
+    token = tmp_path / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_AUTH_TOKEN_PATH": str(token)}
+    for name in ("RAY_ADDRESS", "RAY_AUTH_TOKEN", "RAY_AUTH_MODE"):
+        env.pop(name, None)
     ray_bin = os.path.join(os.path.dirname(sys.executable), "ray")
     head = subprocess.Popen(
         [ray_bin, "start", "--head", "--block", f"--port={port}", "--num-cpus=1", "--node-ip-address=127.0.0.1",
          "--include-dashboard=false"],
-        stdout=open(tmp_path / "head.log", "w"), stderr=subprocess.STDOUT,
+        stdout=open(tmp_path / "head.log", "w"), stderr=subprocess.STDOUT, env=env,
     )
     try:
         code = (
-            "import cluster, ray\n"
-            f"cluster.connect(address='127.0.0.1:{port}')\n"
+            "import cluster, ray, sys\n"
+            "try:\n"
+            f"    cluster.connect(address='127.0.0.1:{port}')\n"
+            "except ConnectionError as exc:\n"
+            "    sys.exit(str(exc))\n"
             "print(int(ray.cluster_resources()['CPU']), ray.get(ray.remote(lambda: 41 + 1).remote()))\n"
+            "sys.stdout.flush(); sys.stdin.readline()\n"  # stays connected while its sockets are listed
         )
         for _ in range(60):
             try:
@@ -49,9 +62,20 @@ def test_connects_to_an_existing_cluster(tmp_path):
                 break
             except OSError:
                 time.sleep(1)
-        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+        driver = subprocess.Popen([sys.executable, "-c", code], env=env, stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        answer = driver.stdout.readline().split()
+        found = {**listeners(head.pid), **listeners(driver.pid)}
+        out, err = driver.communicate("\n", timeout=120)
         log = (tmp_path / "head.log").read_text()[-2000:]
-        assert out.stdout.split()[-2:] == ["1", "42"], out.stderr[-2000:] + log
+        assert answer == ["1", "42"], err[-2000:] + log
+        assert any("raylet" in name for name in found) and exposed(found) == [], found
+
+        wrong = {**env, "RAY_AUTH_TOKEN": secrets.token_hex(32)}
+        refused = subprocess.run([sys.executable, "-c", code], env=wrong, capture_output=True, text=True,
+                                 timeout=120, input="\n")
+        assert refused.returncode == 1 and "refused this machine's authentication token" in refused.stderr
+        assert "ray get-auth-token" in refused.stderr, refused.stderr[-2000:]
     finally:
         head.terminate()
         head.wait(timeout=60)
