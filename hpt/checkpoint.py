@@ -1,12 +1,23 @@
-"""Checkpoint directories: config.json, model.safetensors, normalizers.json, train_state.pt (optional)."""
+"""Checkpoint directories: config.json, model.safetensors, normalizers.json, train_state.pt (optional).
+
+Nothing in a checkpoint is code: the weights are safetensors, the config and normalisers JSON, and
+train_state.pt (optimiser and scheduler state: tensors, numbers, strings, lists, dicts) is read by
+torch's weights-only loader, which refuses any other object instead of building it. Every reader
+here turns a damaged or foreign file into a ValueError naming the file and what to do.
+"""
 from __future__ import annotations
 
 import json
 import os
+import pickle
+import types
+import typing
+from dataclasses import fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
 from hpt.config import ModelConfig
@@ -43,19 +54,127 @@ def save_checkpoint(policy, directory: str | os.PathLike, train_state: dict[str,
     return d
 
 
+def damaged(directory: str | os.PathLike) -> str:
+    """What to do about a damaged file of checkpoint `directory`."""
+    return f"copy the checkpoint {directory} again from where it came from, or re-run the `farm train` that wrote it"
+
+
+def _read_json(path: Path, fix: str) -> dict[str, Any]:
+    """A JSON object from `path`, or ValueError naming the file and `fix`."""
+    try:
+        data = json.loads(path.read_bytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc}); {fix}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: holds a JSON {type(data).__name__}, not an object; {fix}")
+    return data
+
+
+def _type_problem(value: Any, hint: Any, where: str) -> str | None:
+    """Why `value` (read from JSON) is not of type `hint`, or None when it is."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        problems = [_type_problem(value, a, where) for a in args]
+        return None if None in problems else next(p for p in problems if p)
+    if is_dataclass(hint):
+        return _fields_problem(value, hint, where)
+    if origin in (list, tuple):  # JSON has no tuples
+        if not isinstance(value, list):
+            return f"{where} is {value!r}, expected a list"
+        if origin is tuple:
+            return None
+        return next((p for i, v in enumerate(value) if (p := _type_problem(v, args[0], f"{where}[{i}]"))), None)
+    if origin is dict:
+        if not isinstance(value, dict):
+            return f"{where} is {value!r}, expected an object"
+        return next((p for k, v in value.items() if (p := _type_problem(v, args[1], f"{where}.{k}"))), None)
+    if hint is Any or not isinstance(hint, type):
+        return None  # a form this check does not know (Literal, ...): ModelConfig's own checks judge it
+    expected = {float: (int, float)}.get(hint, (hint,))
+    if isinstance(value, bool) and hint is not bool or not isinstance(value, expected):
+        return f"{where} is {value!r} ({type(value).__name__}), expected {getattr(hint, '__name__', hint)}"
+    return None
+
+
+def _fields_problem(value: Any, cls: type, where: str) -> str | None:
+    """The first field of `value` (a JSON object for dataclass `cls`) with the wrong type."""
+    if not isinstance(value, dict):
+        return f"{where} is {value!r}, expected an object"
+    hints = typing.get_type_hints(cls)
+    return next((p for f in fields(cls) if f.name in value
+                 if (p := _type_problem(value[f.name], hints[f.name], f"{where}.{f.name}"))), None)
+
+
 def read_config(directory: str | os.PathLike) -> ModelConfig:
+    """The ModelConfig of checkpoint `directory`, every field checked against its type."""
     path = Path(directory) / CONFIG
     if not path.is_file():
         raise FileNotFoundError(f"{path}: missing; {directory} is not an HPT checkpoint directory (farm train --out writes one)")
-    data = json.loads(path.read_text())
+    data = _read_json(path, damaged(directory))
     if data.get("format") != FORMAT:
         raise ValueError(f"{path}: format {data.get('format')!r} is not {FORMAT!r}")
-    return ModelConfig.from_json(data["model"])
+    problem = _fields_problem(data.get("model"), ModelConfig, "model")
+    if problem:
+        raise ValueError(f"{path}: {problem}; {damaged(directory)}")
+    try:
+        return ModelConfig.from_json(data["model"])
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
 
 
 def read_normalizers(directory: str | os.PathLike) -> dict[str, dict[str, Normalizer]]:
-    data = json.loads((Path(directory) / NORMALIZERS).read_text())
-    return {dom: {k: Normalizer.from_json(n) for k, n in v.items()} for dom, v in data.items()}
+    """Per-embodiment state/action normalisers of checkpoint `directory`."""
+    path = Path(directory) / NORMALIZERS
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: missing; {damaged(directory)}")
+    data = _read_json(path, damaged(directory))
+    try:
+        return {dom: {k: Normalizer.from_json(n) for k, n in v.items()} for dom, v in data.items()}
+    except (AttributeError, KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: not per-embodiment normalisers ({type(exc).__name__}: {exc}); "
+                         f"{damaged(directory)}") from None
+
+
+def check_weights(directory: str | os.PathLike) -> None:
+    """Read model.safetensors' header (cheap): a truncated or foreign file raises ValueError naming it."""
+    path = Path(directory) / WEIGHTS
+    try:
+        with safe_open(str(path), "pt"):
+            pass
+    except (SafetensorError, OSError) as exc:
+        raise ValueError(f"{path}: not a readable safetensors file ({exc}); {damaged(directory)}") from None
+
+
+def check_checkpoint(directory: str | os.PathLike) -> None:
+    """Read config.json, normalizers.json and model.safetensors' header of `directory` (cheap), so a
+    damaged checkpoint is refused, naming its file, before any data is loaded."""
+    read_config(directory)
+    read_normalizers(directory)
+    check_weights(directory)
+
+
+def read_weights(directory: str | os.PathLike) -> dict[str, torch.Tensor]:
+    """Every tensor of model.safetensors, or ValueError naming the file."""
+    check_weights(directory)
+    path = Path(directory) / WEIGHTS
+    try:
+        return load_file(str(path))
+    except (SafetensorError, OSError) as exc:
+        raise ValueError(f"{path}: not a readable safetensors file ({exc}); {damaged(directory)}") from None
+
+
+def torch_load_safely(path: str | os.PathLike, fix: str) -> Any:
+    """`path` read by torch's weights-only loader (tensors and plain containers, never other
+    objects); a crafted, truncated or foreign file raises ValueError naming it and `fix`."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        reason = next((line.strip() for line in str(exc).splitlines() if "nsupported" in line), "not a torch file")
+        raise ValueError(f"{path}: refused, it holds more than tensors and plain data ({reason}); nothing in it "
+                         f"was run; {fix}") from None
+    except (RuntimeError, EOFError, OSError) as exc:
+        raise ValueError(f"{path}: unreadable (truncated or not a torch file: {str(exc).splitlines()[0][:200]}); "
+                         f"{fix}") from None
 
 
 def pick_device(device: str | torch.device | None) -> torch.device:
@@ -73,7 +192,7 @@ def load_checkpoint(directory: str | os.PathLike, device: str | torch.device | N
 
     config = read_config(directory)
     policy = Policy(config, read_normalizers(directory), pretrained_encoder=False)
-    state = load_file(str(Path(directory) / WEIGHTS))
+    state = read_weights(directory)
     result = policy.load_state_dict(state, strict=False)
     if result.missing_keys or result.unexpected_keys:
         raise ValueError(f"{directory}/{WEIGHTS} does not match its config.json: missing {result.missing_keys[:10]}, "
@@ -86,5 +205,14 @@ def load_checkpoint(directory: str | os.PathLike, device: str | torch.device | N
 
 
 def load_train_state(directory: str | os.PathLike) -> dict[str, Any] | None:
+    """The optimiser/scheduler state `farm train --resume` continues from, or None if there is none."""
     path = Path(directory) / TRAIN_STATE
-    return torch.load(path, map_location="cpu", weights_only=False) if path.is_file() else None
+    if not path.is_file():
+        return None
+    fix = (f"to go on from the checkpoint's weights, train into a new --out with --init {directory}; "
+           f"or {damaged(directory)}")
+    state = torch_load_safely(path, fix)
+    kinds = {"step": int, "optimizer": dict, "scheduler": dict}
+    if not isinstance(state, dict) or not all(isinstance(state.get(k), t) for k, t in kinds.items()):
+        raise ValueError(f"{path}: not a train state (a dict with step, optimizer, scheduler); {fix}")
+    return state

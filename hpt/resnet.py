@@ -13,6 +13,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from hpt.checkpoint import torch_load_safely
+
 RESNET18_URL = "https://download.pytorch.org/models/resnet18-f37072fd.pth"
 RESNET18_FILE = "resnet18-f37072fd.pth"
 
@@ -69,7 +71,7 @@ def resnet18_state_dict(weights: str | os.PathLike | None = None) -> dict[str, t
         path = Path(weights)
         if not path.is_file():
             raise FileNotFoundError(f"ResNet18 weights file {path} does not exist")
-        return torch.load(path, map_location="cpu", weights_only=True)
+        return torch_load_safely(path, f"pass the {RESNET18_FILE} that {RESNET18_URL} serves")
     cached = hub_checkpoint_path()
     missing = (
         f"ImageNet ResNet18 weights are missing: put {RESNET18_FILE} (from {RESNET18_URL}) at {cached} "

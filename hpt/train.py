@@ -20,7 +20,8 @@ from tqdm import tqdm
 
 from generators.dataset import read_manifest
 from hpt.augment import augment_batch, check_augment, default_augment
-from hpt.checkpoint import CONFIG, load_checkpoint, load_train_state, pick_device, save_checkpoint
+from hpt.checkpoint import (CONFIG, check_checkpoint, load_checkpoint, load_train_state, pick_device,
+                            save_checkpoint)
 from hpt.config import HEADS, ModelConfig
 from hpt.data import (DomainData, Mixture, check_same_embodiment, fit_normalizers, load_domain_data, open_dataset,
                       to_tensors)
@@ -28,7 +29,7 @@ from hpt.encoders import ENCODERS, build_encoder
 from hpt.plots import plot_losses
 from hpt.policy import Policy
 from hpt.provenance import read_training_record, training_record
-from hpt.transfer import init_kind, init_trunk_dims, load_init
+from hpt.transfer import check_init, init_trunk_dims, load_init
 
 METRICS = "metrics.jsonl"
 
@@ -88,8 +89,10 @@ def check_inputs(cfg: TrainConfig) -> None:
         raise ValueError(f"--out {out} already holds a checkpoint; pass --resume to continue it, or choose another --out")
     if cfg.resume and cfg.init:
         raise ValueError("--resume continues --out's own checkpoint; drop --init")
+    if cfg.resume and (out / CONFIG).is_file():
+        check_checkpoint(out)
     if cfg.init:
-        init_kind(cfg.init)
+        check_init(cfg.init)
         if cfg.no_trunk:
             raise ValueError("--no-trunk trains stem -> head without a trunk; drop --init (or --no-trunk)")
     if cfg.freeze_trunk and not cfg.init and not cfg.resume:

@@ -5,9 +5,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from safetensors.torch import load_file
-
-from hpt.checkpoint import CONFIG, WEIGHTS, read_config
+from hpt.checkpoint import CONFIG, WEIGHTS, check_checkpoint, read_config, read_weights
 from hpt.official import (CheckpointMismatch, check_keys, is_official, load_official_trunk, read_official_config,
                           strict_match, trunk_dims, trunk_state)
 
@@ -21,6 +19,15 @@ def init_kind(path: str | os.PathLike) -> str:
         return "official"
     raise FileNotFoundError(f"--init {p}: neither an HPT checkpoint directory ({CONFIG} + {WEIGHTS}) nor an official "
                             f"one (trunk.pth or model.pth + config.yaml)")
+
+
+def check_init(path: str | os.PathLike) -> str:
+    """The kind of `--init` checkpoint `path`; a damaged farm checkpoint is refused now, before any
+    data is loaded (hpt.checkpoint.check_checkpoint)."""
+    kind = init_kind(path)
+    if kind == "farm":
+        check_checkpoint(path)
+    return kind
 
 
 def init_trunk_dims(path: str | os.PathLike) -> tuple[int, int, int]:
@@ -56,7 +63,7 @@ def load_init(policy, path: str | os.PathLike) -> dict[str, Any]:
         trunk = load_official_trunk(path)
         strict_match(policy.trunk["trunk"], trunk.state_dict(), str(path))
         return report
-    state = load_file(str(Path(path) / WEIGHTS))
+    state = read_weights(path)
     strict_match(policy.trunk["trunk"], trunk_state(state), f"{path}/{WEIGHTS}")
     for domain in policy.config.embodiments:
         parts = [f"stems.{domain}_", f"heads.{domain}.", f"action_tokens.{domain}"]

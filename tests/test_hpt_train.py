@@ -67,7 +67,7 @@ def test_resume_continues_from_the_saved_step(pretrained, data, tmp_path):
                  "--encoder", "cnn", "--resume", *TINY]) == 0
     steps = [json.loads(line)["step"] for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert steps == list(range(1, 9))
-    assert torch.load(out / "train_state.pt", weights_only=False)["step"] == 8
+    assert torch.load(out / "train_state.pt", weights_only=True)["step"] == 8
 
 
 def test_transfer_to_a_new_embodiment_with_a_frozen_trunk(pretrained, data, tmp_path):

@@ -1,0 +1,133 @@
+"""Damaged or crafted checkpoints: `farm train` and `farm eval` refuse them with exit code 2 and one
+line naming the file and what to do, before any training step or simulator, and nothing stored in a
+checkpoint is ever run."""
+import json
+import os
+import pickle
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from farm.cli import main as farm
+from test_hpt_helpers import write_dataset
+from test_hpt_official import official_trunk_state, write_official
+
+torch.set_num_threads(1)
+TINY = ["--num-blocks", "1", "--batch-size", "4", "--no-progress", "--threads", "1", "--encoder", "none"]
+ENV = "template/planar2/reach"  # never reached: the policy is refused first
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return write_dataset(tmp_path_factory.mktemp("data") / "toy__arm__reach", episodes=4, steps=12, cameras=())
+
+
+@pytest.fixture(scope="module")
+def checkpoint(dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ckpt") / "tiny"
+    assert farm(["train", "--data", str(dataset), "--out", str(out), "--steps", "2", *TINY]) == 0
+    return out
+
+
+@pytest.fixture
+def own_checkpoint(checkpoint, tmp_path):
+    """A copy of the tiny checkpoint that a test may damage."""
+    return shutil.copytree(checkpoint, tmp_path / "ckpt")
+
+
+# ---- crafted pickles ----------------------------------------------------------------------------
+class Payload:
+    """Unpickling this runs a shell command that creates `marker`."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return os.system, (f"touch {self.marker}",)
+
+
+def torch_file(path, marker):
+    torch.save({"step": 1, "optimizer": {}, "scheduler": Payload(marker)}, path)
+
+
+def raw_pickle(path, marker):
+    with open(path, "wb") as f:
+        pickle.dump(Payload(marker), f)
+
+
+@pytest.mark.parametrize("write", [torch_file, raw_pickle], ids=lambda f: f.__name__)
+def test_a_crafted_train_state_is_refused_and_never_run(own_checkpoint, dataset, tmp_path, capsys, write):
+    marker = tmp_path / "marker"
+    write(own_checkpoint / "train_state.pt", marker)
+    metrics = (own_checkpoint / "metrics.jsonl").read_text()
+    assert farm(["train", "--data", str(dataset), "--out", str(own_checkpoint), "--steps", "4", "--resume",
+                 *TINY]) == 2
+    err = capsys.readouterr().err
+    assert f"{own_checkpoint / 'train_state.pt'}: refused" in err and "nothing in it was run" in err, err
+    assert f"--init {own_checkpoint}" in err
+    assert not marker.exists()
+    assert (own_checkpoint / "metrics.jsonl").read_text() == metrics
+
+
+def test_crafted_official_and_resnet_weights_are_refused_and_never_run(dataset, tmp_path, capsys):
+    marker = tmp_path / "marker"
+    official = write_official(tmp_path / "official", official_trunk_state(d=64, blocks=1), d=64, blocks=1, heads=4)
+    raw_pickle(official / "trunk.pth", marker)
+    assert farm(["train", "--data", str(dataset), "--out", str(tmp_path / "a"), "--steps", "1", "--init",
+                 str(official), *TINY]) == 2
+    assert f"{official / 'trunk.pth'}: refused" in capsys.readouterr().err
+    torch_file(tmp_path / "resnet18.pth", marker)
+    images = write_dataset(tmp_path / "toy__arm__look", task="look", episodes=2, steps=4)
+    assert farm(["train", "--data", str(images), "--out", str(tmp_path / "b"), "--steps", "1", *TINY[:-2],
+                 "--encoder", "resnet18", "--encoder-weights", str(tmp_path / "resnet18.pth")]) == 2
+    assert f"{tmp_path / 'resnet18.pth'}: refused" in capsys.readouterr().err
+    assert not marker.exists()
+
+
+# ---- damaged checkpoint files -------------------------------------------------------------------
+def truncate(path):
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+def edit_config(change):
+    def edit(path):
+        config = json.loads(path.read_text())
+        change(config["model"])
+        path.write_text(json.dumps(config))
+    return edit
+
+
+DAMAGE = {  # name: (file, how, what the message says about it)
+    "weights-truncated": ("model.safetensors", truncate, "not a readable safetensors file"),
+    "config-wrong-type": ("config.json", edit_config(lambda m: m.update(num_blocks="one")), "model.num_blocks is 'one'"),
+    "config-wrong-nested-type": ("config.json", edit_config(lambda m: m["embodiments"]["toy_arm"].update(state_dim=[6])),
+                                 "model.embodiments.toy_arm.state_dim is [6]"),
+    "config-not-json": ("config.json", lambda p: p.write_bytes(np.random.default_rng(0).bytes(64)), "not valid JSON"),
+    "config-a-json-list": ("config.json", lambda p: p.write_text("[1, 2]"), "holds a JSON list"),
+    "normalizers-not-json": ("normalizers.json", lambda p: p.write_text('{"toy_arm": '), "not valid JSON"),
+    "train-state-truncated": ("train_state.pt", truncate, "unreadable (truncated"),
+}
+COMMANDS = {
+    "train --init": lambda ck, data, tmp: ["train", "--data", data, "--out", str(tmp / "new"), "--steps", "1",
+                                           "--init", ck, *TINY],
+    "train --resume": lambda ck, data, tmp: ["train", "--data", data, "--out", ck, "--steps", "4", "--resume", *TINY],
+    "eval --policy": lambda ck, data, tmp: ["eval", "--policy", ck, "--env", ENV, "--episodes", "1",
+                                            "--out", str(tmp / "eval")],
+}
+CASES = [(d, c) for d in DAMAGE for c in COMMANDS if DAMAGE[d][0] != "train_state.pt" or c == "train --resume"]
+
+
+@pytest.mark.parametrize("damage,command", CASES, ids=[f"{d}-{c.replace(' --', '-')}" for d, c in CASES])
+def test_a_damaged_checkpoint_file_is_named_with_the_fix(own_checkpoint, dataset, tmp_path, capsys, damage, command):
+    file, how, says = DAMAGE[damage]
+    how(own_checkpoint / file)
+    metrics = (own_checkpoint / "metrics.jsonl").read_text()
+    assert farm(COMMANDS[command](str(own_checkpoint), str(dataset), tmp_path)) == 2
+    err = capsys.readouterr().err
+    assert f"{own_checkpoint / file}: " in err and says in err, err
+    assert "farm train" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "new").exists()
+    assert (own_checkpoint / "metrics.jsonl").read_text() == metrics
