@@ -14,6 +14,7 @@ TRUNK_SIZES: dict[str, tuple[int, int, int]] = {
 }
 HEADS = ("mlp", "transformer", "diffusion")
 POOLINGS = ("mean", "action_token")
+MODALITIES = ("image", "state")  # the stems' token order in the trunk's sequence, by default
 
 
 def trunk_size(size: str) -> tuple[int, int, int]:
@@ -21,6 +22,68 @@ def trunk_size(size: str) -> tuple[int, int, int]:
     if size not in TRUNK_SIZES:
         raise ValueError(f"unknown HPT size {size!r}; choose one of {', '.join(TRUNK_SIZES)}")
     return TRUNK_SIZES[size]
+
+
+EXECUTION_FORMS = "replan:K (K >= 1), chunk or ensemble"
+
+
+@dataclass(frozen=True)
+class Execution:
+    """How closed-loop rollouts turn predicted action chunks into actions.
+
+    `replan_every` = k: predict a chunk, execute its first k actions open-loop, then predict again
+    (k = 1 re-plans every step and executes each chunk's first action: the official `get_action` with
+    its default network.action_horizon 1). `temporal_ensemble`: predict every step and execute the
+    ACT-weighted mean of every chunk that covers the step.
+    """
+
+    replan_every: int = 1
+    temporal_ensemble: bool = False
+
+    def __post_init__(self) -> None:
+        if isinstance(self.replan_every, bool) or not isinstance(self.replan_every, int) or self.replan_every < 1:
+            raise ValueError(f"execution replan_every must be an integer >= 1, got {self.replan_every!r}")
+        if self.temporal_ensemble and self.replan_every != 1:
+            raise ValueError(f"temporal ensembling predicts every step; it cannot re-plan every {self.replan_every}")
+
+    @property
+    def label(self) -> str:
+        """The mode as `farm eval --execution` writes it and records/reports show it."""
+        return "ensemble" if self.temporal_ensemble else f"replan:{self.replan_every}"
+
+    def check_horizon(self, horizon: int, owner: str) -> "Execution":
+        """Self, or ValueError when it would execute past the end of `owner`'s H-action chunks."""
+        if self.replan_every > horizon:
+            raise ValueError(f"execution {self.label} executes {self.replan_every} actions of each chunk, but "
+                             f"{owner} predicts chunks of {horizon}; use replan:K with K <= {horizon}, chunk or ensemble")
+        return self
+
+    def to_json(self) -> dict[str, Any]:
+        return {"temporal_ensemble": True} if self.temporal_ensemble else {"replan_every": self.replan_every}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> "Execution":
+        unknown = set(d) - {"replan_every", "temporal_ensemble"}
+        if unknown:
+            raise ValueError(f"execution has unknown fields {sorted(unknown)}; it holds replan_every or temporal_ensemble")
+        return cls(replan_every=d.get("replan_every", 1), temporal_ensemble=bool(d.get("temporal_ensemble", False)))
+
+
+def parse_execution(text: str, horizon: int) -> Execution:
+    """`replan:K`, `chunk` (the whole H-action chunk open-loop: replan:H) or `ensemble`, for chunks of `horizon`."""
+    kind, _, value = str(text).strip().partition(":")
+    if kind == "ensemble" and not value:
+        return Execution(temporal_ensemble=True)
+    if kind == "chunk" and not value:
+        return Execution(replan_every=horizon)
+    if kind == "replan" and value.isdigit() and int(value) >= 1:
+        return Execution(replan_every=int(value))
+    raise ValueError(f"execution {text!r} is not one of {EXECUTION_FORMS}")
+
+
+def default_execution(horizon: int) -> Execution:
+    """What `farm train` writes into a checkpoint: half of each chunk open-loop, then re-plan."""
+    return Execution(replan_every=max(1, horizon // 2))
 
 
 @dataclass
@@ -70,6 +133,19 @@ class ModelConfig:
     encoder: str = "resnet18"  # see hpt.encoders.ENCODERS
     augment: str = "none"  # training-time image augmentation (hpt.augment.AUGMENTS); rollouts never augment
     embodiments: dict[str, EmbodimentConfig] = field(default_factory=dict)
+    # Stem token order in the trunk's sequence: the official config.yaml's stem.modalities (images
+    # first by default, as farm training does); "image" only with an encoder.
+    modalities: list[str] | None = None
+    head_dropout: bool = True  # the MLP head's options, as the official policy_head.MLP's dropout/ln/tanh_end
+    head_ln: bool = True
+    head_tanh: bool = True
+    # Frames of any size are resized to the embodiment's image_size with cv2's bilinear resize before
+    # the encoder, as the official code does (normalize_image_numpy); False: the size must match.
+    resize_images: bool = False
+    # A new episode's first T-1 steps repeat its first observation, as farm training pads windows;
+    # False: they see only the observations so far, as the official get_action.
+    pad_history: bool = True
+    execution: Execution | None = None  # None: default_execution(action_horizon)
 
     def __post_init__(self) -> None:
         d, n, h = trunk_size(self.size)
@@ -88,6 +164,15 @@ class ModelConfig:
             k: v if isinstance(v, EmbodimentConfig) else EmbodimentConfig.from_json(v)
             for k, v in self.embodiments.items()
         }
+        if self.modalities is None:
+            self.modalities = [m for m in MODALITIES if m != "image" or self.uses_images]
+        wanted = ["state"] + (["image"] if self.uses_images else [])
+        if sorted(self.modalities) != sorted(wanted):
+            raise ValueError(f"modalities {self.modalities} must order exactly {wanted} (encoder {self.encoder!r})")
+        if isinstance(self.execution, dict):
+            self.execution = Execution.from_json(self.execution)
+        self.execution = (self.execution or default_execution(self.action_horizon)).check_horizon(
+            self.action_horizon, "this checkpoint")
 
     @property
     def uses_images(self) -> bool:
@@ -96,6 +181,7 @@ class ModelConfig:
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
         d["embodiments"] = {k: v.to_json() for k, v in self.embodiments.items()}
+        d["execution"] = self.execution.to_json()
         return d
 
     @classmethod

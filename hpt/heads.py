@@ -25,15 +25,19 @@ def huber(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 
 class MLPHead(nn.Module):
-    """The official MLP head: Linear-SiLU, [Linear-Dropout-LayerNorm-SiLU]..., Linear, Tanh."""
+    """The official MLP head: Linear-SiLU, [Linear-(Dropout)-(LayerNorm)-SiLU]..., Linear, (Tanh).
 
-    def __init__(self, input_dim: int, action_dim: int, horizon: int, widths: list[int], tokens: int = 1):
+    `dropout`, `ln` and `tanh` are the official head's dropout, ln and tanh_end; they change the
+    layer indices (and so the parameter names), as in the official nn.Sequential."""
+
+    def __init__(self, input_dim: int, action_dim: int, horizon: int, widths: list[int], tokens: int = 1,
+                 dropout: bool = True, ln: bool = True, tanh: bool = True):
         super().__init__()
         self.action_dim, self.horizon = action_dim, horizon
         layers: list[nn.Module] = [nn.Linear(input_dim * tokens, widths[0]), nn.SiLU()]
         for a, b in zip(widths[:-1], widths[1:]):
-            layers += [nn.Linear(a, b), nn.Dropout(p=0.1), nn.LayerNorm(b), nn.SiLU()]
-        layers += [nn.Linear(widths[-1], action_dim * horizon), nn.Tanh()]
+            layers += [nn.Linear(a, b)] + [nn.Dropout(p=0.1)] * dropout + [nn.LayerNorm(b)] * ln + [nn.SiLU()]
+        layers += [nn.Linear(widths[-1], action_dim * horizon)] + [nn.Tanh()] * tanh
         self.net = nn.Sequential(*layers)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
@@ -118,7 +122,8 @@ def build_head(kind: str, input_dim: int, action_dim: int, horizon: int, cfg) ->
     """A head of `kind` (mlp/transformer/diffusion) for one embodiment."""
     if kind == "mlp":
         tokens = horizon if cfg.pooling == "action_token" else 1
-        return MLPHead(input_dim, action_dim, horizon, cfg.head_widths, tokens=tokens)
+        return MLPHead(input_dim, action_dim, horizon, cfg.head_widths, tokens=tokens, dropout=cfg.head_dropout,
+                       ln=cfg.head_ln, tanh=cfg.head_tanh)
     if kind == "transformer":
         return TransformerHead(input_dim, action_dim, horizon, cfg.crossattn_heads, cfg.crossattn_dim_head,
                                cfg.crossattn_dropout)

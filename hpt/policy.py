@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from hpt.config import EmbodimentConfig, ModelConfig
+from hpt.config import EmbodimentConfig, Execution, ModelConfig, parse_execution
 from hpt.encoders import build_encoder
 from hpt.heads import build_head
 from hpt.normalizer import Normalizer
@@ -58,8 +58,7 @@ class Policy(nn.Module):
         embodiments, c.embodiments = dict(c.embodiments), {}
         for domain, emb in embodiments.items():
             self.add_embodiment(domain, emb, (normalizers or {}).get(domain))
-        self.execute_steps = max(1, c.action_horizon // 2)
-        self.temporal_ensemble = False
+        self.execution: Execution = c.execution  # how `act` executes chunks; set to override the config's
         self.rollouts = Rollouts()
         self.fast = None
 
@@ -163,16 +162,16 @@ class Policy(nn.Module):
     def forward_features(self, domain: str, state: torch.Tensor, images: torch.Tensor | None = None,
                          reference: bool = False) -> torch.Tensor:
         """(B, T, state_dim) raw states [+ (B, T, V, H, W, 3) uint8 images or (B, T, V, L, C) features] -> (B, K, D)."""
-        tokens = []
+        tokens = {}
         image_stem = self.stems[f"{domain}_image"] if f"{domain}_image" in self.stems else None
         if image_stem is not None:
             if images is None:
                 raise ValueError(f"embodiment {domain!r} needs images from cameras {self.config.embodiments[domain].cameras}")
             feats = self.encode_images(images) if images.dtype == torch.uint8 else images
-            tokens.append(image_stem(self._history(feats), reference=reference))
+            tokens["image"] = image_stem(self._history(feats), reference=reference)
         s = self.normalize(domain, "state", state) if self.config.normalize_state else state
-        tokens.append(self.stems[f"{domain}_state"](self._history(s)[:, :, None], reference=reference))
-        x = torch.cat(tokens, dim=1)
+        tokens["state"] = self.stems[f"{domain}_state"](self._history(s)[:, :, None], reference=reference)
+        x = torch.cat([tokens[m] for m in self.config.modalities if m in tokens], dim=1)
         if self.config.pooling == "action_token":
             x = torch.cat([x, self.action_tokens[domain].expand(len(x), -1, -1)], dim=1)
         x = x + sinusoid_table(x.shape[1], x.shape[2], like=x)
@@ -216,6 +215,31 @@ class Policy(nn.Module):
         return super().train(mode)
 
     # ---- closed loop ---------------------------------------------------------------------------
+    @property
+    def execute_steps(self) -> int:
+        """Actions of each chunk executed open-loop before re-planning (1 when temporal ensembling)."""
+        return self.execution.replan_every
+
+    @execute_steps.setter
+    def execute_steps(self, steps: int) -> None:
+        self.execution = Execution(replan_every=max(1, int(steps)))
+
+    @property
+    def temporal_ensemble(self) -> bool:
+        return self.execution.temporal_ensemble
+
+    @temporal_ensemble.setter
+    def temporal_ensemble(self, on: bool) -> None:
+        self.execution = Execution(temporal_ensemble=True) if on else Execution(self.execution.replan_every)
+
+    def set_execution(self, mode: "str | Execution") -> Execution:
+        """Execute chunks as `mode` (an Execution, or `replan:K`, `chunk`, `ensemble`) from now on;
+        ValueError when it does not fit this policy's chunks."""
+        c = self.config
+        execution = parse_execution(mode, c.action_horizon) if isinstance(mode, str) else mode
+        self.execution = execution.check_horizon(c.action_horizon, f"this policy (action_horizon {c.action_horizon})")
+        return self.execution
+
     def reset(self, slots: Iterable[int] | None = None) -> None:
         """Forget observation history and pending action chunks of `slots` (every slot if None)."""
         self.rollouts.reset(slots)

@@ -1,8 +1,10 @@
 """Closed-loop state per environment slot: observation history and action chunks.
 
 Each slot keeps its last T observations (a new episode starts by repeating its first observation,
-as training windows are padded) and either the chunk it is executing open-loop (re-planning every
-`policy.execute_steps` steps) or, with `policy.temporal_ensemble`, every chunk that still covers the
+as farm training pads windows, or with `pad_history` off by using the steps so far, as the official
+`get_action` does) and, as `policy.execution` says, either the chunk it is executing
+open-loop (re-planning every `replan_every` steps; 1: every step, the first action of each chunk,
+as the official `get_action`) or, with `temporal_ensemble`, every chunk that still covers the
 current step, averaged with ACT's exponential weights (oldest weighted most).
 """
 from __future__ import annotations
@@ -64,21 +66,35 @@ def _check_obs(policy, obs: dict[str, Any], embodiment: str) -> tuple[str, np.nd
                                  f"the env gave {sorted(given)}")
             img = np.asarray(given[cam])
             want = (len(state), emb.image_size, emb.image_size, 3)
+            if policy.config.resize_images and img.dtype == np.uint8 and img.ndim == 4 and img.shape[-1] == 3:
+                img = resize_frames(img, emb.image_size)
             if img.shape != want or img.dtype != np.uint8:
                 raise ValueError(f"obs['images'][{cam!r}] is {img.dtype}{img.shape}; the checkpoint expects uint8{want}")
             images.append(img)
     return domain, state, images
 
 
+def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
+    """uint8 (B, H, W, 3) -> (B, size, size, 3) by cv2.resize's default bilinear interpolation, the
+    official preprocessing (normalize_image_numpy) before its ResNet; frames already that size pass."""
+    if frames.shape[1:3] == (size, size):
+        return frames
+    import cv2  # only checkpoints that resize (official ones) need it
+
+    return np.stack([cv2.resize(f, (size, size)) for f in frames])
+
+
 def _plan_rows(policy, states: list[SlotState]) -> list[int]:
-    if policy.temporal_ensemble:
+    execution = policy.execution
+    if execution.temporal_ensemble:
         return list(range(len(states)))
-    return [i for i, s in enumerate(states) if s.chunk is None or s.step >= min(policy.execute_steps, len(s.chunk))]
+    return [i for i, s in enumerate(states) if s.chunk is None or s.step >= min(execution.replan_every, len(s.chunk))]
 
 
-def _window(history: deque, t: int) -> list:
+def _window(history: deque, t: int, pad: bool) -> list:
+    """The last T observations; early in an episode padded with its first (`pad`) or only those so far."""
     items = list(history)
-    return [items[0]] * (t - len(items)) + items
+    return [items[0]] * (t - len(items)) * pad + items
 
 
 def _ensemble(s: SlotState, chunk: np.ndarray) -> np.ndarray:
@@ -108,6 +124,7 @@ def act(policy, obs: dict[str, Any], embodiment: str, slots: Iterable[int] | Non
         raise ValueError(f"got {len(slots)} slots for a batch of {b} observations")
     states = [policy.rollouts.get(domain, s) for s in slots]
     plan = _plan_rows(policy, states)
+    ensemble = policy.execution.temporal_ensemble
     t = policy.config.observation_horizon
     device = policy.device
     feats = [None] * b
@@ -123,19 +140,19 @@ def act(policy, obs: dict[str, Any], embodiment: str, slots: Iterable[int] | Non
         while len(s.history) > t:
             s.history.popleft()
     actions = np.zeros((b, policy.config.embodiments[domain].action_dim), np.float32)
-    if plan:
-        windows = [_window(states[i].history, t) for i in plan]
-        st = torch.from_numpy(np.stack([[h[0] for h in w] for w in windows])).to(device)
-        im = torch.stack([torch.stack([h[1] for h in w]) for w in windows]) if images else None
-        chunks = _predict_bucketed(policy, domain, st, im)
-        for j, i in enumerate(plan):
+    windows = {i: _window(states[i].history, t, policy.config.pad_history) for i in plan}
+    for length in sorted({len(w) for w in windows.values()}):  # one batch per history length
+        rows = [i for i in plan if len(windows[i]) == length]
+        st = torch.from_numpy(np.stack([[h[0] for h in windows[i]] for i in rows])).to(device)
+        im = torch.stack([torch.stack([h[1] for h in windows[i]]) for i in rows]) if images else None
+        for i, chunk in zip(rows, _predict_bucketed(policy, domain, st, im)):
             s = states[i]
-            if policy.temporal_ensemble:
-                actions[i] = _ensemble(s, chunks[j])
+            if ensemble:
+                actions[i] = _ensemble(s, chunk)
             else:
-                s.chunk, s.step = chunks[j], 0
+                s.chunk, s.step = chunk, 0
     for i, s in enumerate(states):
-        if not policy.temporal_ensemble:
+        if not ensemble:
             actions[i] = s.chunk[s.step]
             s.step += 1
     emb = policy.config.embodiments[domain]
