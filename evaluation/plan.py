@@ -2,21 +2,26 @@
 
 Everything that can be wrong with the request is found here, before any simulator starts: unknown
 envs, unavailable simulators, missing experts, checkpoints without a stem/head for an embodiment,
-state/action dimension mismatches.
+state/action dimension mismatches, and evaluation seeds a checkpoint was trained on (scored on the
+initial states of its own demonstrations, a success rate says nothing about held-out episodes).
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from typing import Any
 
+from envs.seeds import EVALUATION_SEED_BASE, VALIDATION_SEED_BASE
 from evaluation.policies import CHECKPOINT, PolicyRef, check_policy_fits, parse_policy
+from evaluation.records import EpisodeKey
 from evaluation.suites import expand_suites
 from evaluation.tasks import EpisodeTask
 
 
 @dataclass
 class EvalConfig:
-    """One evaluation run. Episode k of every (policy, env) uses seed `base_seed + k` (paired)."""
+    """One evaluation run. Episode k of every (policy, env) uses seed `base_seed + k` (paired); the
+    default is the evaluation range (envs.seeds), disjoint from `farm generate`'s."""
 
     policies: list[str]
     envs: list[str]  # ids or globs
@@ -24,7 +29,7 @@ class EvalConfig:
     episodes: int
     suites: list[str] = field(default_factory=list)
     workers: int | None = None  # None: one per CPU of the cluster
-    base_seed: int = 0
+    base_seed: int = EVALUATION_SEED_BASE
     videos: int = 0  # record the first K episodes of every (policy, env)
     max_steps: int | None = None  # None: each task's own limit
     image_size: int = 128
@@ -36,6 +41,7 @@ class EvalConfig:
     env_modules: list[str] = field(default_factory=list)  # extra modules that register envs
     env_options: dict[str, Any] = field(default_factory=dict)  # envs.make overrides for every env
     batch_wait_s: float = 0.02  # longest a checkpoint's batch waits for slower envs
+    allow_train_seeds: bool = False  # score checkpoints on their training seeds too (records: in_sample)
 
     def validate(self) -> None:
         if not self.policies:
@@ -72,9 +78,17 @@ class EvalPlan:
     policies: list[PolicyRef]
     env_ids: list[str]
     tasks: list[EpisodeTask]
+    in_sample: frozenset[EpisodeKey] = frozenset()  # episodes on a checkpoint's own training seeds
+    seeds_unknown: frozenset[str] = frozenset()  # checkpoints that record no training datasets
 
     def policy(self, name: str) -> PolicyRef:
         return next(p for p in self.policies if p.name == name)
+
+    def in_sample_of(self, key: EpisodeKey) -> bool | None:
+        """Whether episode `key` runs on a training seed of its policy (None: the checkpoint's are unknown)."""
+        if key.policy in self.seeds_unknown:
+            return None
+        return key in self.in_sample
 
 
 def build_plan(config: EvalConfig) -> EvalPlan:
@@ -96,12 +110,55 @@ def build_plan(config: EvalConfig) -> EvalPlan:
         for policy in policies:
             check_policy_fits(policy, env_spec)
             envs.resolve_config(env_spec, env_config(config, policy, env_spec))  # bad options fail here
+    in_sample, unknown = check_training_seeds(config, policies, env_ids)
     tasks = [
         EpisodeTask(policy=p.name, policy_kind=p.kind, env=s.id, episode=k, seed=config.base_seed + k,
                     env_config=env_config(config, p, s), video=k < config.videos)
         for s in specs for p in policies for k in range(config.episodes)
     ]
-    return EvalPlan(config=config, policies=policies, env_ids=env_ids, tasks=tasks)
+    return EvalPlan(config=config, policies=policies, env_ids=env_ids, tasks=tasks, in_sample=in_sample,
+                    seeds_unknown=unknown)
+
+
+def check_training_seeds(config: EvalConfig, policies: list[PolicyRef],
+                         env_ids: list[str]) -> tuple[frozenset[EpisodeKey], frozenset[str]]:
+    """Episodes that would score a checkpoint on its own training seeds, and the checkpoints whose
+    training seeds are unknown. Raises ValueError naming them unless `allow_train_seeds`."""
+    from hpt.provenance import describe_seeds, training_seeds
+
+    seeds = range(config.base_seed, config.base_seed + config.episodes)
+    in_sample: set[EpisodeKey] = set()
+    unknown: set[str] = set()
+    clashes: list[str] = []
+    for policy in policies:
+        if policy.kind != CHECKPOINT:
+            continue
+        seen = training_seeds(policy.path)
+        if seen is None:
+            unknown.add(policy.name)
+            _note(f"checkpoint {policy.name!r}: training seeds unknown (its config.json records no training "
+                  "datasets), so in-sample episodes cannot be told apart")
+            continue
+        for init in seen.unknown:
+            _note(f"checkpoint {policy.name!r}: the training seeds of its --init checkpoint {init} are unknown")
+        for env_id in env_ids:
+            overlap = seen.overlap(env_id, seeds)
+            in_sample.update(EpisodeKey(policy.name, env_id, s) for s in overlap)
+            if overlap:
+                clashes.append(f"checkpoint {policy.name!r} was trained on {env_id} seeds "
+                               f"{describe_seeds(overlap)}")
+    if clashes and not config.allow_train_seeds:
+        raise ValueError(
+            f"{'; '.join(clashes)}, and this evaluation runs seeds {seeds.start}-{seeds.stop - 1} "
+            f"(--seed {config.base_seed}, --episodes {config.episodes}): those episodes would replay the initial "
+            f"states of its own demonstrations. Evaluate on held-out seeds with --seed {EVALUATION_SEED_BASE} "
+            f"(the default; --seed {VALIDATION_SEED_BASE} to choose settings), or pass --allow-train-seeds to "
+            "run them anyway, marked in-sample in the records and the report")
+    return frozenset(in_sample), frozenset(unknown)
+
+
+def _note(text: str) -> None:
+    print(f"note: {text}", file=sys.stderr)
 
 
 def env_config(config: EvalConfig, policy: PolicyRef, env_spec) -> dict[str, Any]:

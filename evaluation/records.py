@@ -48,6 +48,10 @@ class EpisodeRecord:
     # Re-runs alone, not counted in `retries`: a worker died in a call this episode shared with others,
     # and which of them caused it is not known.
     batch_reruns: int = 0
+    # True: the seed is one of the checkpoint's training seeds (`farm eval --allow-train-seeds`), so the
+    # episode starts where one of its demonstrations did; False: held out (expert, random, or checked);
+    # None: not known (a checkpoint that records no training datasets, or a record older than the check).
+    in_sample: bool | None = None
 
     def __post_init__(self) -> None:
         if self.status not in STATUSES:

@@ -37,6 +37,15 @@ class RateRow:
     envs: int = 1
     server_errors: int = 0
     videos: list[str] = field(default_factory=list)
+    in_sample: int = 0  # counted episodes on seeds the checkpoint was trained on (--allow-train-seeds)
+
+    @property
+    def label(self) -> str:
+        """The scope as tables show it: marked when any of its episodes is in-sample."""
+        if not self.in_sample:
+            return self.scope
+        share = "" if self.in_sample == self.episodes else f": {self.in_sample} of {self.episodes} episodes"
+        return f"{self.scope} (in-sample{share})"
 
 
 @dataclass
@@ -54,6 +63,13 @@ class Report:
     comparisons: list[Comparison]
     errors: list[EpisodeRecord]
     batch_reruns: int = 0  # episodes re-run alone because a worker died in a call they shared
+
+    def in_sample_note(self) -> str:
+        """One sentence on in-sample rows ("" when there are none)."""
+        if not any(r.in_sample for r in self.rows):
+            return ""
+        return ("in-sample: episodes on seeds the checkpoint was trained on (`farm eval --allow-train-seeds`); "
+                "they start where its demonstrations did, so their success rate is not a held-out result.")
 
     def batch_rerun_note(self) -> str:
         """One sentence on the uncharged re-runs ("" when there were none)."""
@@ -97,6 +113,7 @@ def _env_row(policy: str, env: str, records: list[EpisodeRecord]) -> RateRow:
         server_errors=sum(r.status == SERVER_ERROR for r in records),
         retried=sum(r.retries > 0 for r in records),
         videos=sorted(r.video for r in records if r.video),
+        in_sample=sum(r.in_sample is True for r in counted),
     )
 
 
@@ -111,6 +128,7 @@ def _mean_row(policy: str, scope: str, rows: list[RateRow]) -> RateRow:
         mean_length=sum(r.mean_length for r in valid) / len(valid) if valid else float("nan"),
         sim_errors=sum(r.sim_errors for r in rows), policy_errors=sum(r.policy_errors for r in rows),
         retried=sum(r.retried for r in rows), envs=len(rows), server_errors=sum(r.server_errors for r in rows),
+        in_sample=sum(r.in_sample for r in valid),
     )
 
 
@@ -142,7 +160,7 @@ def _rate_table(rows: list[RateRow], scope_title: str) -> list[str]:
     lines = [f"| policy | {scope_title} | success % | 95% CI | episodes | mean length | sim errors | server errors |",
              "|---|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        lines.append(f"| {r.policy} | {r.scope} | {_pct(r.rate)} | {_pct(r.ci_low)}-{_pct(r.ci_high)} | "
+        lines.append(f"| {r.policy} | {r.label} | {_pct(r.rate)} | {_pct(r.ci_low)}-{_pct(r.ci_high)} | "
                      f"{r.episodes} | {r.mean_length:.1f} | {r.sim_errors} | {r.server_errors} |")
     return lines
 
@@ -152,7 +170,10 @@ def render_markdown(report: Report) -> str:
     lines = ["## Success rate per policy and env", ""]
     lines += _rate_table(report.rows, "env")
     lines += ["", "Success % over episodes that ran (simulator and policy-server errors excluded; policy errors "
-              "count as failures); 95% CI: Wilson score interval.", "", "## Suite and overall means", ""]
+              "count as failures); 95% CI: Wilson score interval."]
+    if report.in_sample_note():
+        lines += ["", report.in_sample_note()]
+    lines += ["", "## Suite and overall means", ""]
     lines += _rate_table(report.means, "scope")
     lines += ["", "Mean of per-env success rates; CI: Wilson on the pooled episodes."]
     if report.comparisons:
@@ -182,7 +203,8 @@ def render_markdown(report: Report) -> str:
 
 # ---- CSV ---------------------------------------------------------------------------------------
 CSV_FIELDS = ["level", "policy", "scope", "episodes", "successes", "success_rate", "ci95_low", "ci95_high",
-              "mean_length", "sim_errors", "policy_errors", "retried_episodes", "envs", "server_errors"]
+              "mean_length", "sim_errors", "policy_errors", "retried_episodes", "envs", "server_errors",
+              "in_sample_episodes"]
 
 
 def write_csv(report: Report, path: Path) -> None:
@@ -193,7 +215,7 @@ def write_csv(report: Report, path: Path) -> None:
             for r in rows:
                 writer.writerow([level, r.policy, r.scope, r.episodes, r.successes, f"{r.rate:.4f}",
                                  f"{r.ci_low:.4f}", f"{r.ci_high:.4f}", f"{r.mean_length:.2f}", r.sim_errors,
-                                 r.policy_errors, r.retried, r.envs, r.server_errors])
+                                 r.policy_errors, r.retried, r.envs, r.server_errors, r.in_sample])
 
 
 def write_report(out: str | Path) -> dict[str, Path]:

@@ -50,7 +50,7 @@ def _rate_table(rows: list[RateRow], scope_title: str, with_videos: bool) -> str
         head.append("videos")
     out = ["<table><tr>" + "".join(f"<th>{h}</th>" for h in head) + "</tr>"]
     for r in rows:
-        cells = [r.policy, r.scope, f"{100 * r.rate:.1f}", f"{100 * r.ci_low:.1f}-{100 * r.ci_high:.1f}",
+        cells = [r.policy, r.label, f"{100 * r.rate:.1f}", f"{100 * r.ci_low:.1f}-{100 * r.ci_high:.1f}",
                  str(r.episodes), f"{r.mean_length:.1f}", str(r.sim_errors), str(r.server_errors)]
         tds = "".join(f"<td>{html.escape(c)}</td>" for c in cells)
         if with_videos:
@@ -94,6 +94,7 @@ def render_html(report: Report, render_markdown=None) -> str:
         bar_chart_svg(report.rows),
         "<h2>Success rate per policy and env</h2>", _rate_table(report.rows, "env", with_videos=True),
         "<p>Simulator errors are excluded from success rates; policy errors count as failures.</p>",
+        f"<p>{html.escape(report.in_sample_note())}</p>" if report.in_sample_note() else "",
         "<h2>Suite and overall means</h2>", _rate_table(report.means, "scope", with_videos=False),
         _comparison_table(report), _errors_table(report), "</body></html>",
     ])

@@ -32,7 +32,9 @@ echo "== 4/6 pre-train HPT-small on the union of the datasets -> $out/ckpt"
 $farm train --data "$out/data" --model small --encoder cnn --steps "${DEMO_TRAIN_STEPS:-400}" \
   --batch-size 32 --out "$out/ckpt"
 
-echo "== 5/6 closed-loop evaluation: HPT checkpoint vs scripted expert vs random, same seeds"
+# farm eval's default seeds (the evaluation range, 1000000 on) are held out from farm generate's (0 on):
+# the checkpoint is not scored on the initial states of its own demonstrations.
+echo "== 5/6 closed-loop evaluation on held-out seeds: HPT checkpoint vs scripted expert vs random, same seeds"
 eval_args=()
 for e in "${train_envs[@]}"; do eval_args+=(--env "$e"); done
 $farm eval --policy "$out/ckpt" --policy expert --policy random "${eval_args[@]}" \

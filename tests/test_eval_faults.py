@@ -72,7 +72,7 @@ def _config(tmp_path, env, fault_seeds=(), episodes=3, workers=2, **kw):
     faults.mkdir(exist_ok=True)
     return EvalConfig(policies=["expert"], envs=[env], out=str(tmp_path / "run"), episodes=episodes, workers=workers,
                       env_modules=[MODULE], env_options={"fault_seeds": list(fault_seeds), "fault_dir": str(faults)},
-                      **kw)
+                      base_seed=0, **kw)
 
 
 def test_killed_worker_reruns_the_episode_with_the_same_seed(ray_local, tmp_path):

@@ -16,7 +16,7 @@ ENV = "template/planar2/reach"
 
 def _config(out, episodes, **kw):
     return EvalConfig(policies=["expert", "random"], envs=[ENV], out=str(out), episodes=episodes, workers=2,
-                      image_size=32, env_modules=["envs._template.template"], **kw)
+                      image_size=32, env_modules=["envs._template.template"], base_seed=0, **kw)
 
 
 def test_resume_skips_finished_episodes_and_extends_without_duplicates(ray_local, tmp_path):
@@ -62,7 +62,7 @@ def test_farm_eval_and_farm_report_write_every_format(ray_local, tmp_path, monke
     monkeypatch.setenv("FARM_ENV_MODULES", "envs._template.template")
     out = tmp_path / "run"
     code = main(["eval", "--policy", "expert", "--policy", "random", "--env", "template/*/reach", "--episodes", "4",
-                 "--workers", "2", "--out", str(out), "--videos", "1", "--image-size", "32"])
+                 "--workers", "2", "--out", str(out), "--videos", "1", "--image-size", "32", "--seed", "0"])
     assert code == 0
     printed = capsys.readouterr()
     assert "| expert | template/planar2/reach | 100.0 |" in printed.out

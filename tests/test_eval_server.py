@@ -71,7 +71,8 @@ def _run(checkpoint, out: Path, retries: int, signum=signal.SIGKILL, **options):
     killer = ServerKiller(out, after=2, signum=signum)
     killer.start()
     summary = evaluate(EvalConfig(policies=[str(checkpoint)], envs=[ENV], out=str(out), episodes=EPISODES,
-                                  workers=2, retries=retries, env_modules=["envs._template.template"], **options))
+                                  workers=2, retries=retries, env_modules=["envs._template.template"], base_seed=0,
+                                  **options))
     killer.join(timeout=5)
     assert killer.killed and 2 <= killer.recorded_at_kill < EPISODES, "the server was not killed mid-run"
     lines = [json.loads(line) for line in (out / "records.jsonl").read_text().splitlines()]

@@ -28,7 +28,7 @@ def _difference(a: np.ndarray, b: np.ndarray) -> float:
 def test_a_state_only_run_records_every_camera_side_by_side(ray_local, tmp_path, views):
     # random reads no images, so the run renders none except for the recorded episode.
     summary = evaluate(EvalConfig(policies=["random"], envs=[ENV], out=str(tmp_path), episodes=1, workers=1,
-                                  videos=1, max_steps=4, image_size=SIZE))
+                                  videos=1, max_steps=4, image_size=SIZE, base_seed=0))
     (record,) = summary.records
     frames = [np.asarray(f) for f in imageio.mimread(tmp_path / record.video)]
     assert len(frames) == record.length + 1  # the first observation and one per step

@@ -1,6 +1,8 @@
 """`farm eval`: closed-loop evaluation of checkpoints, experts and a random policy, in parallel."""
 from __future__ import annotations
 
+from envs.seeds import EVALUATION_SEED_BASE, GENERATION_SEED_BASE, VALIDATION_SEED_BASE
+
 NAME = "eval"
 HELP = "evaluate policies (checkpoint dirs, expert, random) on envs in parallel; writes records and a report"
 
@@ -14,7 +16,13 @@ def add_arguments(parser) -> None:
     parser.add_argument("--episodes", type=int, required=True, help="episodes per (policy, env)")
     parser.add_argument("--workers", type=int, default=None, help="simulator workers (default: one per CPU)")
     parser.add_argument("--out", required=True, help="run directory: records.jsonl, report.*, videos/")
-    parser.add_argument("--seed", type=int, default=0, help="episode k uses seed SEED+k, for every policy")
+    parser.add_argument("--seed", type=int, default=EVALUATION_SEED_BASE,
+                        help=f"episode k uses seed SEED+k, for every policy (default {EVALUATION_SEED_BASE}, the "
+                        f"evaluation range; {VALIDATION_SEED_BASE} for choosing settings; `farm generate` starts at "
+                        f"{GENERATION_SEED_BASE})")
+    parser.add_argument("--allow-train-seeds", action="store_true",
+                        help="evaluate a checkpoint on seeds it was trained on instead of refusing; those records "
+                        "and report rows are marked in-sample")
     parser.add_argument("--videos", type=int, default=0, metavar="K", help="mp4 of the first K episodes per (policy, env)")
     parser.add_argument("--max-steps", type=int, default=None, help="step limit per episode (default: the task's)")
     parser.add_argument("--image-size", type=int, default=128, help="camera size for videos and image-less policies")
@@ -42,7 +50,7 @@ def run(args) -> int:
         workers=args.workers, base_seed=args.seed, videos=args.videos, max_steps=args.max_steps,
         image_size=args.image_size, render_images=args.render_images, retries=args.retries,
         step_timeout_s=args.step_timeout, render_threads=args.render_threads, address=args.address,
-        env_options=parse_env_options(args.env_option),
+        env_options=parse_env_options(args.env_option), allow_train_seeds=args.allow_train_seeds,
     )
     summary = evaluate(config)
     print(f"{summary.ran} episodes run, {summary.skipped} already recorded, {summary.planned} planned "
