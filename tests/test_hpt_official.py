@@ -42,7 +42,7 @@ def write_official(directory, state, d=D, blocks=BLOCKS, heads=HEADS, file="trun
 def official_forward(state, x, heads=HEADS, prefix="trunk."):
     """The official trunk computation, written from its definition: (L, B, D) tokens, eager MHA with bias_kv."""
     x = x.transpose(0, 1)
-    blocks = len({k.split(".")[2] for k in state if k.startswith(prefix + "blocks.")})
+    blocks = len({k[len(prefix):].split(".")[1] for k in state if k.startswith(prefix + "blocks.")})
     for i in range(blocks):
         p = {k[len(f"{prefix}blocks.{i}."):]: v for k, v in state.items() if k.startswith(f"{prefix}blocks.{i}.")}
         y = F.layer_norm(x, (x.shape[-1],), p["norm_1.weight"], p["norm_1.bias"], eps=1e-6)
@@ -135,7 +135,7 @@ def official_model_state(domain, state_dim, action_dim, horizon, d=D):
 
 MODEL_CFG = {"stem": {"modalities": ["state"], "crossattn_heads": 8, "crossattn_dim_head": 64, "normalize_state": True,
                       "state": {"widths": [128]}, "crossattn_latent": {"state": 16}},
-             "head": {"widths": [256, 128]}, "dataset": {"action_horizon": 4}}
+             "head": {"widths": [256, 128], "dropout": True, "tanh_end": True}, "dataset": {"action_horizon": 4}}
 
 
 def test_official_model_pth_loads_every_tensor(tmp_path):
