@@ -17,6 +17,7 @@ import numpy as np
 import torch
 import yaml
 
+from hpt.checkpoint import torch_load_safely
 from hpt.config import EmbodimentConfig, Execution, ModelConfig, TRUNK_SIZES
 from hpt.normalizer import Normalizer
 from hpt.trunk import Trunk
@@ -101,7 +102,7 @@ def check_keys(expected: dict[str, torch.Tensor], state: dict[str, torch.Tensor]
 
 
 def _torch_load(path: Path) -> dict[str, torch.Tensor]:
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = torch_load_safely(path, "download the official checkpoint file again")
     if not isinstance(state, dict):
         raise ValueError(f"{path}: not a state dict")
     return state
