@@ -32,16 +32,16 @@ class FarmEnv(gym.Env):
         self.cameras: tuple[str, ...] = tuple(config["cameras"] or self.embodiment.cameras)
         self.max_episode_steps: int = config["max_episode_steps"] or env_spec.task.max_episode_steps
         self.terminate_on_success: bool = bool(config["terminate_on_success"])
-        self.render_mode = "rgb_array"
-        self.metadata = {**self.metadata, "render_fps": self.embodiment.control_hz}
+        # A state-only env has nothing to render: Gymnasium's render_mode None says so.
+        self.render_mode = "rgb_array" if self.has_images else None
+        self.metadata = {**self.metadata, "render_modes": ["rgb_array"] if self.has_images else [],
+                         "render_fps": self.embodiment.control_hz}
         size = (self.image_size, self.image_size, 3)
-        image_spaces = {c: spaces.Box(0, 255, size, np.uint8) for c in self.cameras} if self.render_images else {}
-        self.observation_space = spaces.Dict(
-            {
-                "state": spaces.Box(-np.inf, np.inf, (self.embodiment.state_dim,), np.float32),
-                "images": spaces.Dict(image_spaces),
-            }
-        )
+        obs_spaces = {"state": spaces.Box(-np.inf, np.inf, (self.embodiment.state_dim,), np.float32)}
+        if self.has_images:
+            # State-only envs leave "images" out: Gymnasium rejects an empty Dict space.
+            obs_spaces["images"] = spaces.Dict({c: spaces.Box(0, 255, size, np.uint8) for c in self.cameras})
+        self.observation_space = spaces.Dict(obs_spaces)
         self.action_space = spaces.Box(
             np.asarray(self.embodiment.action_low, np.float32),
             np.asarray(self.embodiment.action_high, np.float32),
@@ -117,9 +117,10 @@ class FarmEnv(gym.Env):
         truncated = self._elapsed >= self.max_episode_steps and not terminated
         return self._observe(), reward, terminated, truncated, self._info(metrics)
 
-    def render(self) -> np.ndarray:
+    def render(self) -> np.ndarray | None:
+        """The first camera's frame; None for a state-only env (render_mode None)."""
         self._check_open()
-        return self._render_camera(self.cameras[0])
+        return self._render_camera(self.cameras[0]) if self.has_images else None
 
     def observe(self) -> dict[str, Any]:
         """The observation of the simulator's current state, as reset/step return it: after
@@ -154,6 +155,11 @@ class FarmEnv(gym.Env):
         return arr
 
     @property
+    def has_images(self) -> bool:
+        """Whether observations carry "images" (rendering on and at least one camera)."""
+        return self.render_images and bool(self.cameras)
+
+    @property
     def elapsed_steps(self) -> int:
         return self._elapsed
 
@@ -163,8 +169,9 @@ class FarmEnv(gym.Env):
 
     def _observe(self) -> dict[str, Any]:
         state = np.asarray(self._get_state(), dtype=np.float32).reshape(-1)
-        images = {c: self._render_camera(c) for c in self.cameras} if self.render_images else {}
-        return {"state": state, "images": images}
+        if not self.has_images:
+            return {"state": state}
+        return {"state": state, "images": {c: self._render_camera(c) for c in self.cameras}}
 
     def _info(self, metrics: dict[str, Any]) -> dict[str, Any]:
         info = dict(metrics)

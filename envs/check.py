@@ -20,13 +20,14 @@ class EnvContractError(AssertionError):
 def _obs_contract(env, obs, info) -> None:
     emb = env.embodiment
     state = obs["state"]
-    assert set(obs) == {"state", "images"}, f"observation keys {sorted(obs)} != ['images', 'state']"
+    keys = {"state", "images"} if env.has_images else {"state"}
+    assert set(obs) == keys, f"observation keys {sorted(obs)} != {sorted(keys)}"
     assert isinstance(state, np.ndarray) and state.dtype == np.float32, f"state dtype {getattr(state, 'dtype', None)}"
     assert state.shape == (emb.state_dim,), f"state shape {state.shape} != ({emb.state_dim},) = state_names"
     assert np.all(np.isfinite(state)), "state has non-finite values"
-    expected = set(env.cameras) if env.render_images else set()
-    assert set(obs["images"]) == expected, f"cameras {sorted(obs['images'])} != {sorted(expected)}"
-    for cam, frame in obs["images"].items():
+    images = obs.get("images", {})
+    assert set(images) == set(env.cameras if env.has_images else ()), f"cameras {sorted(images)} != {env.cameras}"
+    for cam, frame in images.items():
         size = (env.image_size, env.image_size, 3)
         assert frame.dtype == np.uint8 and frame.shape == size, f"{cam}: {frame.dtype}{frame.shape} != uint8{size}"
         assert frame.std() > 0, f"{cam}: blank frame (renderer produced a constant image)"
@@ -37,14 +38,14 @@ def _obs_contract(env, obs, info) -> None:
 def _rollout(env, seed: int, steps: int):
     obs, info = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
-    states, frames = [obs["state"]], [obs["images"]]
+    states, frames = [obs["state"]], [obs.get("images", {})]
     for _ in range(steps):
         action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
         obs, reward, terminated, truncated, info = env.step(action)
         _obs_contract(env, obs, info)
         assert isinstance(reward, float) and np.isfinite(reward), f"reward {reward!r}"
         states.append(obs["state"])
-        frames.append(obs["images"])
+        frames.append(obs.get("images", {}))
         if terminated or truncated:
             break
     return np.stack(states), frames
@@ -120,9 +121,7 @@ def check(env, steps: int = 5, gymnasium_checker: bool = True) -> list[str]:
     """Run every conformance check on `env` (a FarmEnv from envs.make); closes it at the end."""
     env = getattr(env, "unwrapped", env)
     checks: list[tuple[str, Callable[[], None]]] = []
-    # Gymnasium's checker rejects an empty Dict space, which is what state-only envs (no cameras) have;
-    # the farm's own checks below cover those envs.
-    if gymnasium_checker and env.render_images:
+    if gymnasium_checker:
         checks.append(("gymnasium", lambda: _gymnasium(env)))
     checks += [
         ("observation_contract", lambda: check_observation_contract(env, steps)),
@@ -151,4 +150,6 @@ def _gymnasium(env) -> None:
     with warnings.catch_warnings():
         # Gymnasium warns about unbounded Box spaces; unbounded proprioception is intended.
         warnings.filterwarnings("ignore", message=".*A Box observation space m.*")
-        gymnasium_check_env(env, skip_render_check=True)
+        # envs.make gives no Gymnasium spec to re-make other render modes from; rgb_array is the only one.
+        warnings.filterwarnings("ignore", message=".*Not able to test alternative render modes.*")
+        gymnasium_check_env(env, skip_render_check=not env.has_images)

@@ -14,12 +14,14 @@ import pkgutil
 from importlib import metadata
 from typing import Any, Iterable
 
+from envs.gym_ids import gym_id, register_gymnasium
 from envs.spec import BASE_CONFIG, EmbodimentSpec, EnvSpec, TaskSpec, check_json_serialisable
 
 _REGISTRY: dict[str, EnvSpec] = {}
-_CORE_MODULES = {"spec", "registry", "base", "check", "rendering", "preview"}
+_CORE_MODULES = {"spec", "registry", "base", "check", "rendering", "preview", "gym_ids", "catalog"}
 _ENTRY_POINT_GROUP = "hpt_farm.envs"  # third-party packages can add embodiments here
 _loaded = False
+_SHIPPED: set[str] = set()  # ids the modules of the envs/ package register (what the docs describe)
 
 
 class SimulatorUnavailable(ImportError):
@@ -65,7 +67,9 @@ def register(
             existing = _REGISTRY.get(spec.id)
             if existing is not None and existing.entry_point.__qualname__ != cls.__qualname__:
                 raise ValueError(f"env id {spec.id!r} is registered twice ({existing.entry_point} and {cls})")
+            gym_id(spec.id)  # a name Gymnasium cannot take is refused before anything is registered
             _REGISTRY[spec.id] = spec
+            register_gymnasium(spec.id)
         return cls
 
     return decorate
@@ -87,6 +91,7 @@ def load_all() -> None:
         if info.name.startswith("_") or info.name in _CORE_MODULES:
             continue
         importlib.import_module(f"envs.{info.name}")
+    _SHIPPED.update(_REGISTRY)
     for name in filter(None, os.environ.get("FARM_ENV_MODULES", "").split(",")):
         importlib.import_module(name.strip())
     for ep in metadata.entry_points(group=_ENTRY_POINT_GROUP):
@@ -96,6 +101,12 @@ def load_all() -> None:
 def all_specs() -> list[EnvSpec]:
     load_all()
     return [_REGISTRY[k] for k in sorted(_REGISTRY)]
+
+
+def shipped_specs() -> list[EnvSpec]:
+    """The envs that modules in the envs/ package register: not plugins (FARM_ENV_MODULES, entry points),
+    not the template, not envs registered at run time."""
+    return [s for s in all_specs() if s.id in _SHIPPED]
 
 
 def spec(env_id: str) -> EnvSpec:

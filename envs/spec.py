@@ -171,6 +171,8 @@ class EnvSpec:
             "id": self.id,
             "sim": e.sim,
             "robot": e.robot,
+            "robot_model": e.robot_model,
+            "description": e.description,
             "task": self.task.name,
             "state_dim": e.state_dim,
             "action_dim": e.action_dim,

@@ -1,23 +1,24 @@
-"""Registry-wide invariants: coverage of the five families, and every spec well-formed.
+"""Registry-wide invariants: coverage of the families, and every spec well-formed.
 
-Each family's own test file runs `envs.check` over every one of its envs with real simulators.
+Families and ids are discovered from the registry (what the envs/ package ships, plus plugins), so
+adding an embodiment needs no edit here. Each family's own test file runs `envs.check` over every one
+of its envs with real simulators.
 """
 import json
 
 import pytest
 
 import envs
-
-FAMILIES = {"metaworld", "robosuite", "pybullet", "maniskill", "gymnasium"}
+from envs.registry import shipped_specs
 
 
 def _specs():
-    return [s for s in envs.all_specs() if s.sim in FAMILIES]
+    return envs.all_specs()
 
 
 def test_five_families_many_embodiments_all_available_here():
-    specs = _specs()
-    assert {s.sim for s in specs} == FAMILIES
+    specs = shipped_specs()
+    assert len({s.sim for s in specs}) >= 5
     assert len(specs) >= 80
     assert len({s.embodiment.name for s in specs}) >= 12
     models = {s.embodiment.robot_model for s in specs}

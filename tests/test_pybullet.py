@@ -31,9 +31,9 @@ def clean_arms():
     pbf.ARMS.update(arms)
 
 
-def test_family_registers_three_arms_and_two_tasks():
-    assert sorted(PYBULLET_IDS) == [f"pybullet/{a}/{t}" for a in ("kuka", "panda", "ur5")
-                                    for t in ("pick-cube", "place-cube")]
+def test_every_arm_registers_both_tasks():
+    assert sorted(PYBULLET_IDS) == [f"pybullet/{a}/{t.name}" for a in sorted(pbf.ARMS) for t in pbf.TASKS]
+    assert {"kuka", "panda", "ur5"} <= set(pbf.ARMS), "the shipped arms"
     spec = envs.spec("pybullet/ur5/place-cube")
     assert spec.embodiment.state_dim == 6 + 4 and spec.embodiment.cameras == ("front", "wrist")
     assert spec.action_space_kind == "ee_delta_pos_yaw+gripper"
@@ -44,17 +44,17 @@ def test_env_passes_check(env_id):
     assert envs.check(envs.make(env_id, image_size=32))[-1] == "close_releases_renderer"
 
 
-@pytest.mark.parametrize("arm", ["kuka", "panda", "ur5"])
+@pytest.mark.parametrize("arm", sorted(pbf.ARMS))
 def test_expert_succeeds_on_two_seeds(arm):
-    for task in ("pick-cube", "place-cube"):
-        env_id = f"pybullet/{arm}/{task}"
+    for task in pbf.TASKS:
+        env_id = f"pybullet/{arm}/{task.name}"
         env = envs.make(env_id, render_images=False)
         results = [rollout(env, expert_for(env_id), seed, record=False)[1] for seed in (0, 1)]
         env.close()
         assert all(r.success for r in results), results
 
 
-@pytest.mark.parametrize("arm", ["kuka", "ur5"])
+@pytest.mark.parametrize("arm", sorted(pbf.ARMS))
 def test_ik_reaches_poses_across_the_workspace(arm):
     spec = pbf.ARMS[arm]
     kin = pbf.ArmKinematics(pbf.assembled_urdf(spec), spec.tcp_link, spec.arm_joints, np.asarray(spec.home))

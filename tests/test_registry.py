@@ -87,7 +87,8 @@ def test_template_env_passes_check_and_is_deterministic():
     assert envs.check(env)[-1] == "close_releases_renderer"
     env = envs.make("template/planar2/reach", render_images=False)
     obs, info = env.reset(seed=5)
-    assert obs["images"] == {} and obs["state"].shape == (6,) and info["task"]
+    assert set(obs) == {"state"} and "images" not in env.observation_space.spaces  # no empty images Dict
+    assert obs["state"].shape == (6,) and info["task"] and env.render_mode is None and env.render() is None
     first = obs["state"].copy()
     assert np.array_equal(env.reset(seed=5)[0]["state"], first)
     env.close()
@@ -110,6 +111,15 @@ def test_farm_envs_json_lists_every_env():
                          check=True)
     rows = json.loads(out.stdout)
     assert rows, "no environments registered"
-    keys = {"id", "sim", "robot", "task", "state_dim", "action_dim", "action_kind", "cameras", "available"}
+    keys = {"id", "gymnasium_id", "sim", "robot", "robot_model", "description", "task", "state_dim", "action_dim",
+            "action_kind", "cameras", "available"}
     assert all(set(r) == keys for r in rows)
     assert len({r["id"] for r in rows}) == len(rows)
+    for r in rows:
+        e = envs.spec(r["id"]).embodiment
+        assert (r["robot_model"], r["description"], r["gymnasium_id"]) == (e.robot_model, e.description,
+                                                                           envs.gym_id(r["id"]))
+    assert all(r["description"] for r in rows), "every shipped embodiment describes its robot"
+    table = subprocess.run([sys.executable, "-m", "farm", "envs", rows[0]["id"]], capture_output=True, text=True,
+                           check=True).stdout
+    assert rows[0]["robot_model"] in table and rows[0]["description"] in table and rows[0]["gymnasium_id"] in table

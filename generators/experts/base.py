@@ -115,7 +115,7 @@ def rollout(
     rng = np.random.default_rng(seed + 7_919)  # noise stream independent of the env's own RNG
     half = (env.action_space.high - env.action_space.low) / 2.0
     states, actions, executed, rewards, sims = [], [], [], [], []
-    images: dict[str, list[np.ndarray]] = {c: [] for c in obs["images"]}
+    images: dict[str, list[np.ndarray]] = {c: [] for c in obs.get("images", {})}  # none if state-only
     success, reason, steps = bool(info["success"]), "time_limit", 0
     terminated = truncated = False
     while not (terminated or truncated):
@@ -127,7 +127,7 @@ def rollout(
         if record:
             states.append(obs["state"])
             sims.append(base.get_sim_state())
-            for cam, frame in obs["images"].items():
+            for cam, frame in obs.get("images", {}).items():
                 images[cam].append(frame)
             actions.append(np.clip(action, env.action_space.low, env.action_space.high))
             executed.append(do)
