@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from generators.dataset import DatasetError, FarmDataset
+from generators.verify import REGENERATE, verify_dataset
 from hpt.config import EmbodimentConfig
 from hpt.features import episode_features
 from hpt.normalizer import Normalizer, merge_stats
@@ -45,6 +46,26 @@ def open_dataset(directory: str | Path) -> FarmDataset:
         raise DatasetError(f"--data {d}: the dataset has no episodes yet; run `farm generate` first")
     ds.stats()  # raises naming the missing stats.json
     return ds
+
+
+def verify_training_data(directory: str | Path) -> None:
+    """Refuse a dataset that fails `farm verify` (shard sha256 against the manifest, counts, shapes,
+    finite values), naming its first problem: a corrupt shard must not train without a word."""
+    problems = verify_dataset(directory, allow_incomplete=True).problems
+    if problems:
+        first = problems[0] if "farm generate" in problems[0] else f"{problems[0]}; {REGENERATE}"
+        more = f" ({len(problems) - 1} more problems)" if len(problems) > 1 else ""
+        raise DatasetError(f"--data {directory} fails `farm verify`: {first}{more}; "
+                           f"`farm verify {directory}` lists every problem")
+
+
+def shard_of(ds: FarmDataset, episode: int) -> Path:
+    """The shard file holding episode `episode` (in reading order), from the manifest's counts."""
+    for shard in ds.manifest["shards"]:
+        if episode < shard["episodes"]:
+            return ds.directory / shard["file"]
+        episode -= shard["episodes"]
+    return ds.directory
 
 
 def domain_of(ds: FarmDataset) -> str:
@@ -100,9 +121,12 @@ def load_domain_data(directory: str | Path, encoder, encoder_device: torch.devic
     emb_json = ds.embodiment
     cameras = list(ds.cameras) if encoder is not None else []
     states, actions = [], []
-    for ep in ds.episodes(images=False):
-        states.append(np.asarray(ep.states, np.float32))
-        actions.append(np.asarray(ep.actions, np.float32))
+    for i, (state, action) in enumerate(ds.state_actions()):
+        if not (np.all(np.isfinite(state)) and np.all(np.isfinite(action))):
+            raise DatasetError(f"{shard_of(ds, i)}: episode {i} of {directory} has non-finite states or actions; "
+                               f"{REGENERATE} (`farm verify {directory}` lists every problem)")
+        states.append(np.asarray(state, np.float32))
+        actions.append(np.asarray(action, np.float32))
 
     def frames_of(i: int) -> np.ndarray:
         images = ds.episode(i, images=True).images

@@ -24,7 +24,7 @@ from hpt.checkpoint import (CONFIG, check_checkpoint, load_checkpoint, load_trai
                             save_checkpoint)
 from hpt.config import HEADS, ModelConfig
 from hpt.data import (DomainData, Mixture, check_same_embodiment, fit_normalizers, load_domain_data, open_dataset,
-                      to_tensors)
+                      to_tensors, verify_training_data)
 from hpt.encoders import ENCODERS, build_encoder
 from hpt.plots import plot_losses
 from hpt.policy import Policy
@@ -97,6 +97,8 @@ def check_inputs(cfg: TrainConfig) -> None:
             raise ValueError("--no-trunk trains stem -> head without a trunk; drop --init (or --no-trunk)")
     if cfg.freeze_trunk and not cfg.init and not cfg.resume:
         raise ValueError("--freeze-trunk needs a pre-trained trunk; pass --init CKPT")
+    for d in cfg.data:  # last: it reads every shard, so argument mistakes are reported first
+        verify_training_data(d)
 
 
 def build_model_config(cfg: TrainConfig, datasets: list[DomainData]) -> ModelConfig:

@@ -1,22 +1,26 @@
-"""Damaged or crafted checkpoints: `farm train` and `farm eval` refuse them with exit code 2 and one
-line naming the file and what to do, before any training step or simulator, and nothing stored in a
-checkpoint is ever run."""
+"""Corrupt datasets and damaged or crafted checkpoints: `farm train` and `farm eval` refuse them with
+exit code 2 and one line naming the file and what to do, before any training step or simulator, and
+nothing stored in a checkpoint is ever run."""
 import json
 import os
 import pickle
 import shutil
 
+import h5py
 import numpy as np
 import pytest
 import torch
 
 from farm.cli import main as farm
+from generators.dataset import MANIFEST, DatasetError, FarmDataset, sha256_file
+from hpt.data import load_domain_data
 from test_hpt_helpers import write_dataset
 from test_hpt_official import official_trunk_state, write_official
 
 torch.set_num_threads(1)
 TINY = ["--num-blocks", "1", "--batch-size", "4", "--no-progress", "--threads", "1", "--encoder", "none"]
 ENV = "template/planar2/reach"  # never reached: the policy is refused first
+SHARD = "shard-00000.hdf5"
 
 
 @pytest.fixture(scope="module")
@@ -35,6 +39,61 @@ def checkpoint(dataset, tmp_path_factory):
 def own_checkpoint(checkpoint, tmp_path):
     """A copy of the tiny checkpoint that a test may damage."""
     return shutil.copytree(checkpoint, tmp_path / "ckpt")
+
+
+# ---- corrupt datasets ---------------------------------------------------------------------------
+def change_an_action(d):
+    """Set actions[0, 0] of the first episode to ~1.9e38: finite, so only the shard's sha256 tells."""
+    shard = d / SHARD
+    with h5py.File(shard, "r") as f:
+        offset = f["data/demo_0/actions"].id.get_offset()
+    with open(shard, "r+b") as f:
+        f.seek(offset + 2)
+        low = f.read(1)[0]
+        f.seek(offset + 2)
+        f.write(bytes([low & 0x7F, 0x7F]))  # little-endian float32: exponent 254
+    value = FarmDataset(d).episode(0).actions[0, 0]
+    assert 1e38 < value < np.finfo(np.float32).max
+
+
+def flip_a_header_bit(d):
+    """Flip a bit of the HDF5 superblock that the library reads past: the file still opens and reads."""
+    shard = d / SHARD
+    data = bytearray(shard.read_bytes())
+    data[20] ^= 1
+    shard.write_bytes(bytes(data))
+    assert len(list(FarmDataset(d).episodes())) == 4
+
+
+def zero_a_shard(d):
+    """What two writers of one shard left behind: episodes of zeros, and a manifest sha256 that matches them."""
+    shard = d / SHARD
+    with h5py.File(shard, "r+") as f:
+        for key in f["data"]:
+            for name in ("obs/state", "actions", "rewards", "dones", "states"):
+                f["data"][key][name][...] = 0
+    manifest = json.loads((d / MANIFEST).read_text())
+    manifest["shards"][0]["sha256"] = sha256_file(shard)
+    (d / MANIFEST).write_text(json.dumps(manifest))
+
+
+@pytest.mark.parametrize("corrupt", [change_an_action, flip_a_header_bit, zero_a_shard], ids=lambda f: f.__name__)
+def test_train_refuses_corrupt_data_before_a_step(dataset, tmp_path, capsys, corrupt):
+    d = shutil.copytree(dataset, tmp_path / dataset.name)
+    corrupt(d)
+    out = tmp_path / "out"
+    assert farm(["train", "--data", str(d), "--out", str(out), "--steps", "1", *TINY]) == 2
+    err = capsys.readouterr().err
+    assert f"{d / SHARD}:" in err and "farm generate" in err and f"farm verify {d}" in err, err
+    assert not out.exists()  # no step ran, no checkpoint was written
+
+
+def test_non_finite_loaded_values_name_their_shard(dataset, tmp_path):
+    d = shutil.copytree(dataset, tmp_path / dataset.name)
+    with h5py.File(d / "shard-00001.hdf5", "r+") as f:
+        f["data/demo_3/actions"][2, 1] = np.nan
+    with pytest.raises(DatasetError, match=f"{d / 'shard-00001.hdf5'}: episode 3 .*non-finite.*farm generate"):
+        load_domain_data(d, None, torch.device("cpu"), seed=0)
 
 
 # ---- crafted pickles ----------------------------------------------------------------------------
