@@ -64,6 +64,7 @@ def connect(address: str | None = None, num_cpus: int | None = None, **init_kwar
     unless `address` names another cluster (then it says so instead of silently using the wrong one).
     """
     import ray
+    from ray.exceptions import AuthenticationError
 
     address = address or os.environ.get("RAY_ADDRESS") or None
     if address:
@@ -94,8 +95,6 @@ def connect(address: str | None = None, num_cpus: int | None = None, **init_kwar
         kwargs["_node_ip_address"] = "127.0.0.1"
         kwargs["_system_config"] = {**LOCAL_SYSTEM_CONFIG, **init_kwargs.pop("_system_config", {})}
     kwargs.update(init_kwargs)
-    from ray.exceptions import AuthenticationError
-
     # A loopback --address names a cluster on this machine, which may listen on loopback only (see
     # docs/cluster.md): Ray must not turn that address into the machine's routable one either.
     on_this_machine = not address or _is_loopback_address(address)
