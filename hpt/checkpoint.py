@@ -188,15 +188,17 @@ def load_checkpoint(directory: str | os.PathLike, device: str | torch.device | N
     """The policy stored in `directory`, every tensor loaded strictly, in eval mode.
 
     `optimize`: "trace" (default), "compile" or None; see hpt.fast (eager remains the fallback)."""
+    from hpt.official import CheckpointMismatch, check_keys
     from hpt.policy import Policy
 
     config = read_config(directory)
     policy = Policy(config, read_normalizers(directory), pretrained_encoder=False)
     state = read_weights(directory)
-    result = policy.load_state_dict(state, strict=False)
-    if result.missing_keys or result.unexpected_keys:
-        raise ValueError(f"{directory}/{WEIGHTS} does not match its config.json: missing {result.missing_keys[:10]}, "
-                         f"unexpected {result.unexpected_keys[:10]}")
+    try:  # shapes too, before loading: load_state_dict reports a mis-shaped tensor as a bare RuntimeError
+        check_keys(policy.state_dict(), state, str(Path(directory) / WEIGHTS), "its config.json")
+    except CheckpointMismatch as exc:
+        raise CheckpointMismatch(f"{exc}; {damaged(directory)}") from None
+    policy.load_state_dict(state, strict=False)
     if execute_steps is not None:
         policy.execute_steps = max(1, int(execute_steps))
     policy.temporal_ensemble = temporal_ensemble

@@ -10,6 +10,7 @@ import h5py
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file, save_file
 
 from farm.cli import main as farm
 from generators.dataset import MANIFEST, DatasetError, FarmDataset, sha256_file
@@ -159,8 +160,16 @@ def edit_config(change):
     return edit
 
 
+def reshape_a_trunk_tensor(path):
+    state = load_file(str(path))
+    key = next(k for k in state if k.startswith("trunk.") and k.endswith(".weight"))
+    state[key] = state[key].reshape(-1)
+    save_file(state, str(path))
+
+
 DAMAGE = {  # name: (file, how, what the message says about it)
     "weights-truncated": ("model.safetensors", truncate, "not a readable safetensors file"),
+    "weights-of-another-shape": ("model.safetensors", reshape_a_trunk_tensor, "does not match"),
     "config-wrong-type": ("config.json", edit_config(lambda m: m.update(num_blocks="one")), "model.num_blocks is 'one'"),
     "config-wrong-nested-type": ("config.json", edit_config(lambda m: m["embodiments"]["toy_arm"].update(state_dim=[6])),
                                  "model.embodiments.toy_arm.state_dim is [6]"),
@@ -186,7 +195,7 @@ def test_a_damaged_checkpoint_file_is_named_with_the_fix(own_checkpoint, dataset
     metrics = (own_checkpoint / "metrics.jsonl").read_text()
     assert farm(COMMANDS[command](str(own_checkpoint), str(dataset), tmp_path)) == 2
     err = capsys.readouterr().err
-    assert f"{own_checkpoint / file}: " in err and says in err, err
+    assert str(own_checkpoint / file) in err and says in err, err
     assert "farm train" in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "new").exists()
     assert (own_checkpoint / "metrics.jsonl").read_text() == metrics
