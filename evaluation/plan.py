@@ -41,6 +41,7 @@ class EvalConfig:
     env_modules: list[str] = field(default_factory=list)  # extra modules that register envs
     env_options: dict[str, Any] = field(default_factory=dict)  # envs.make overrides for every env
     batch_wait_s: float = 0.02  # longest a checkpoint's batch waits for slower envs
+    execution: str | None = None  # every checkpoint's chunk execution (replan:K, chunk, ensemble); None: its own
     allow_train_seeds: bool = False  # score checkpoints on their training seeds too (records: in_sample)
 
     def validate(self) -> None:
@@ -58,6 +59,13 @@ class EvalConfig:
             raise ValueError(f"--max-steps must be >= 1, got {self.max_steps}")
         if self.step_timeout_s <= 0:
             raise ValueError(f"--step-timeout must be > 0 seconds, got {self.step_timeout_s}")
+        if self.execution is not None:
+            from hpt.config import EXECUTION_FORMS, parse_execution
+
+            try:
+                parse_execution(self.execution, horizon=1)  # the form; each checkpoint's chunks are checked on load
+            except ValueError:
+                raise ValueError(f"--execution {self.execution!r} is not one of {EXECUTION_FORMS}") from None
 
     def settings(self, policies: list[PolicyRef]) -> dict[str, Any]:
         """What the records of a run directory depend on (checked again when a run continues)."""
@@ -100,7 +108,7 @@ def build_plan(config: EvalConfig) -> EvalPlan:
     config.validate()
     for module in config.env_modules:
         importlib.import_module(module)
-    policies = _unique([parse_policy(p) for p in config.policies])
+    policies = _unique([parse_policy(p, config.execution) for p in config.policies])
     env_ids = envs.match(list(config.envs) + expand_suites(config.suites))
     specs = [envs.spec(e) for e in env_ids]
     for env_spec in specs:

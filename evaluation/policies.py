@@ -31,6 +31,7 @@ class PolicyRef:
     path: str | None = None
     embodiments: dict[str, dict[str, Any]] = field(default_factory=dict, compare=False, hash=False)
     sha256: str | None = None
+    execution: str | None = None  # a checkpoint's chunk execution (hpt.config.Execution label)
 
     @property
     def runs_in_worker(self) -> bool:
@@ -38,7 +39,9 @@ class PolicyRef:
 
     def identity(self) -> dict[str, Any]:
         """What must stay the same for records under this name to be comparable across runs."""
-        return {"kind": self.kind, "sha256": self.sha256} if self.kind == CHECKPOINT else {"kind": self.kind}
+        if self.kind == CHECKPOINT:
+            return {"kind": self.kind, "sha256": self.sha256, "execution": self.execution}
+        return {"kind": self.kind}
 
     def image_config(self, domain: str) -> tuple[list[str], int | None]:
         """Cameras and image size the checkpoint was trained with on `domain` ([] and None: state only)."""
@@ -46,8 +49,9 @@ class PolicyRef:
         return list(emb.get("cameras") or []), emb.get("image_size")
 
 
-def parse_policy(text: str) -> PolicyRef:
-    """`expert`, `random`, or a checkpoint directory (with config.json) from `farm train`."""
+def parse_policy(text: str, execution: str | None = None) -> PolicyRef:
+    """`expert`, `random`, or a checkpoint directory (with config.json) from `farm train`; a checkpoint
+    executes its chunks as its config.json says, or as `execution` (`replan:K`, `chunk`, `ensemble`)."""
     if text in (EXPERT, RANDOM):
         return PolicyRef(name=text, kind=text)
     path = Path(text).expanduser()
@@ -58,24 +62,30 @@ def parse_policy(text: str) -> PolicyRef:
             f"policy {text!r} is neither 'expert', 'random' nor a checkpoint directory with config.json "
             f"(e.g. the --out of `farm train`){hint}"
         )
-    return load_checkpoint_ref(path)
+    return load_checkpoint_ref(path, execution)
 
 
-def load_checkpoint_ref(path: Path) -> PolicyRef:
-    """Read a checkpoint's embodiments through hpt's loader, before any simulator starts."""
+def load_checkpoint_ref(path: Path, execution: str | None = None) -> PolicyRef:
+    """Read a checkpoint's embodiments (and check `execution` fits its chunks) through hpt's loader,
+    before any simulator starts."""
     try:
         # hpt.Policy by its module: `import hpt` alone can resolve to a bare namespace package in an
         # editable install made before hpt/__init__.py existed.
         from hpt.policy import Policy
     except ImportError as exc:
         raise ImportError(f"evaluating checkpoint {str(path)!r} needs the hpt package: {exc}") from None
-    policy = Policy.load(str(path), device="cpu")
+    try:
+        policy = Policy.load(str(path), device="cpu", execution=execution)
+    except ValueError as exc:
+        if execution is None or "execution" not in str(exc):
+            raise
+        raise ValueError(f"--execution {execution}: checkpoint {str(path)!r}: {exc}") from None
     embodiments = {d: dict(v) for d, v in policy.embodiments.items()}
     name = path.resolve().name
     if name in (EXPERT, RANDOM):
         raise ValueError(f"checkpoint directory {str(path)!r} is named like a built-in policy; rename it")
     return PolicyRef(name=name, kind=CHECKPOINT, path=str(path.resolve()), embodiments=embodiments,
-                     sha256=checkpoint_digest(path))
+                     sha256=checkpoint_digest(path), execution=policy.execution.label)
 
 
 def checkpoint_digest(path: Path) -> str:

@@ -21,7 +21,8 @@ import numpy as np
 class PolicyServer:
     """Async actor body; create with `policy_server_actor(...)`."""
 
-    def __init__(self, files: dict[str, bytes], device: str | None = None, max_wait_s: float = 0.02):
+    def __init__(self, files: dict[str, bytes], device: str | None = None, max_wait_s: float = 0.02,
+                 execution: str | None = None):
         from hpt.policy import Policy  # by module, as in evaluation.policies
 
         # The checkpoint travels as bytes through the object store (put once), so workers on other
@@ -29,7 +30,7 @@ class PolicyServer:
         self._dir = tempfile.mkdtemp(prefix="farm-ckpt-")
         for name, data in files.items():
             (Path(self._dir) / name).write_bytes(data)
-        self.policy = Policy.load(self._dir, device=device)
+        self.policy = Policy.load(self._dir, device=device, execution=execution)  # None: its config.json's
         self.max_wait_s = max_wait_s
         self._active: dict[str, set[int]] = defaultdict(set)
         self._pending: dict[str, list[tuple[int, dict, asyncio.Future]]] = defaultdict(list)
@@ -99,7 +100,8 @@ def stack_observations(observations: list[dict[str, Any]]) -> dict[str, Any]:
     return {"state": state, "images": images}
 
 
-def policy_server_actor(files_ref, *, num_gpus: float = 0.0, device: str | None = None, max_wait_s: float = 0.02):
+def policy_server_actor(files_ref, *, num_gpus: float = 0.0, device: str | None = None, max_wait_s: float = 0.02,
+                        execution: str | None = None):
     """Start a PolicyServer; `num_gpus` may be fractional so several checkpoints share one GPU.
 
     Ray does not restart it: the scheduler replaces a dead server itself (evaluation/servers.py), so
@@ -109,5 +111,5 @@ def policy_server_actor(files_ref, *, num_gpus: float = 0.0, device: str | None 
 
     cls = ray.remote(PolicyServer)
     return cls.options(num_cpus=0, num_gpus=num_gpus, max_concurrency=1000).remote(
-        files_ref, device=device, max_wait_s=max_wait_s
+        files_ref, device=device, max_wait_s=max_wait_s, execution=execution
     )

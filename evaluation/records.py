@@ -48,6 +48,9 @@ class EpisodeRecord:
     # Re-runs alone, not counted in `retries`: a worker died in a call this episode shared with others,
     # and which of them caused it is not known.
     batch_reruns: int = 0
+    # How a checkpoint executed its action chunks (hpt.config.Execution's label: `replan:K` re-plans
+    # every K steps, `ensemble` averages overlapping chunks); None for expert and random policies.
+    execution: str | None = None
     # True: the seed is one of the checkpoint's training seeds (`farm eval --allow-train-seeds`), so the
     # episode starts where one of its demonstrations did; False: held out (expert, random, or checked);
     # None: not known (a checkpoint that records no training datasets, or a record older than the check).

@@ -38,6 +38,7 @@ class RateRow:
     server_errors: int = 0
     videos: list[str] = field(default_factory=list)
     in_sample: int = 0  # counted episodes on seeds the checkpoint was trained on (--allow-train-seeds)
+    execution: str = "-"  # how a checkpoint executed its chunks (replan:K, ensemble); "-" for expert/random
 
     @property
     def label(self) -> str:
@@ -114,6 +115,7 @@ def _env_row(policy: str, env: str, records: list[EpisodeRecord]) -> RateRow:
         retried=sum(r.retries > 0 for r in records),
         videos=sorted(r.video for r in records if r.video),
         in_sample=sum(r.in_sample is True for r in counted),
+        execution=_modes(r.execution for r in records),
     )
 
 
@@ -129,7 +131,13 @@ def _mean_row(policy: str, scope: str, rows: list[RateRow]) -> RateRow:
         sim_errors=sum(r.sim_errors for r in rows), policy_errors=sum(r.policy_errors for r in rows),
         retried=sum(r.retried for r in rows), envs=len(rows), server_errors=sum(r.server_errors for r in rows),
         in_sample=sum(r.in_sample for r in valid),
+        execution=_modes(m for r in rows for m in r.execution.split(", ")),
     )
+
+
+def _modes(modes) -> str:
+    """Distinct execution modes, as one cell ("-" when none: expert and random act step by step)."""
+    return ", ".join(sorted({m for m in modes if m and m != "-"})) or "-"
 
 
 def _comparisons(policies: list[str], records: list[EpisodeRecord]) -> list[Comparison]:
@@ -157,11 +165,11 @@ def _pct(x: float) -> str:
 
 
 def _rate_table(rows: list[RateRow], scope_title: str) -> list[str]:
-    lines = [f"| policy | {scope_title} | success % | 95% CI | episodes | mean length | sim errors | server errors |",
-             "|---|---|---:|---:|---:|---:|---:|---:|"]
+    lines = [f"| policy | {scope_title} | success % | 95% CI | episodes | mean length | sim errors | server errors "
+             "| execution |", "|---|---|---:|---:|---:|---:|---:|---:|---|"]
     for r in rows:
         lines.append(f"| {r.policy} | {r.label} | {_pct(r.rate)} | {_pct(r.ci_low)}-{_pct(r.ci_high)} | "
-                     f"{r.episodes} | {r.mean_length:.1f} | {r.sim_errors} | {r.server_errors} |")
+                     f"{r.episodes} | {r.mean_length:.1f} | {r.sim_errors} | {r.server_errors} | {r.execution} |")
     return lines
 
 
@@ -204,7 +212,7 @@ def render_markdown(report: Report) -> str:
 # ---- CSV ---------------------------------------------------------------------------------------
 CSV_FIELDS = ["level", "policy", "scope", "episodes", "successes", "success_rate", "ci95_low", "ci95_high",
               "mean_length", "sim_errors", "policy_errors", "retried_episodes", "envs", "server_errors",
-              "in_sample_episodes"]
+              "in_sample_episodes", "execution"]
 
 
 def write_csv(report: Report, path: Path) -> None:
@@ -215,7 +223,7 @@ def write_csv(report: Report, path: Path) -> None:
             for r in rows:
                 writer.writerow([level, r.policy, r.scope, r.episodes, r.successes, f"{r.rate:.4f}",
                                  f"{r.ci_low:.4f}", f"{r.ci_high:.4f}", f"{r.mean_length:.2f}", r.sim_errors,
-                                 r.policy_errors, r.retried, r.envs, r.server_errors, r.in_sample])
+                                 r.policy_errors, r.retried, r.envs, r.server_errors, r.in_sample, r.execution])
 
 
 def write_report(out: str | Path) -> dict[str, Path]:

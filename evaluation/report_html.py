@@ -45,13 +45,14 @@ def bar_chart_svg(rows: list[RateRow]) -> str:
 
 
 def _rate_table(rows: list[RateRow], scope_title: str, with_videos: bool) -> str:
-    head = ["policy", scope_title, "success %", "95% CI", "episodes", "mean length", "sim errors", "server errors"]
+    head = ["policy", scope_title, "success %", "95% CI", "episodes", "mean length", "sim errors", "server errors",
+            "execution"]
     if with_videos:
         head.append("videos")
     out = ["<table><tr>" + "".join(f"<th>{h}</th>" for h in head) + "</tr>"]
     for r in rows:
         cells = [r.policy, r.label, f"{100 * r.rate:.1f}", f"{100 * r.ci_low:.1f}-{100 * r.ci_high:.1f}",
-                 str(r.episodes), f"{r.mean_length:.1f}", str(r.sim_errors), str(r.server_errors)]
+                 str(r.episodes), f"{r.mean_length:.1f}", str(r.sim_errors), str(r.server_errors), r.execution]
         tds = "".join(f"<td>{html.escape(c)}</td>" for c in cells)
         if with_videos:
             links = " ".join(f'<a href="{html.escape(v)}">{html.escape(v.rsplit("/", 1)[-1])}</a>' for v in r.videos)

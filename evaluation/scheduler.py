@@ -311,6 +311,7 @@ class _Run:
 
     def _write(self, record: EpisodeRecord) -> None:
         record.in_sample = self.plan.in_sample_of(record.key)
+        record.execution = self.plan.policy(record.policy).execution
         self.pending.append(record)  # stored by the next _flush, with the others of its group
 
     def _flush(self) -> None:

@@ -61,7 +61,7 @@ class PolicyServers:
 
         share = gpu_share(ray.cluster_resources().get("GPU", 0.0), len(self._files))
         return policy_server_actor(self._files[name], num_gpus=share, device="cuda" if share else "cpu",
-                                   max_wait_s=self.batch_wait_s)
+                                   max_wait_s=self.batch_wait_s, execution=self.plan.policy(name).execution)
 
     def _wait_ready(self, name: str, ref) -> str:
         import ray

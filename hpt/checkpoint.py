@@ -184,9 +184,11 @@ def pick_device(device: str | torch.device | None) -> torch.device:
 
 
 def load_checkpoint(directory: str | os.PathLike, device: str | torch.device | None = None,
-                    execute_steps: int | None = None, temporal_ensemble: bool = False, optimize: str | None = "trace"):
+                    execution: Any = None, optimize: str | None = "trace"):
     """The policy stored in `directory`, every tensor loaded strictly, in eval mode.
 
+    `execution`: None (the checkpoint's config.json `execution`), or an override (`replan:K`, `chunk`,
+    `ensemble` or an hpt.config.Execution).
     `optimize`: "trace" (default), "compile" or None; see hpt.fast (eager remains the fallback)."""
     from hpt.official import CheckpointMismatch, check_keys
     from hpt.policy import Policy
@@ -199,9 +201,8 @@ def load_checkpoint(directory: str | os.PathLike, device: str | torch.device | N
     except CheckpointMismatch as exc:
         raise CheckpointMismatch(f"{exc}; {damaged(directory)}") from None
     policy.load_state_dict(state, strict=False)
-    if execute_steps is not None:
-        policy.execute_steps = max(1, int(execute_steps))
-    policy.temporal_ensemble = temporal_ensemble
+    if execution is not None:
+        policy.set_execution(execution)
     policy = policy.to(pick_device(device)).eval()
     return policy.optimize(optimize)
 

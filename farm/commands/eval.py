@@ -23,6 +23,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--allow-train-seeds", action="store_true",
                         help="evaluate a checkpoint on seeds it was trained on instead of refusing; those records "
                         "and report rows are marked in-sample")
+    parser.add_argument("--execution", default=None, metavar="replan:K|chunk|ensemble",
+                        help="how every checkpoint executes its action chunks: replan:K predicts a chunk every K "
+                        "steps and executes its first K actions (replan:1: every step, the official HPT "
+                        "get_action), chunk the whole chunk, ensemble averages overlapping chunks (ACT); default: "
+                        "each checkpoint's config.json `execution`")
     parser.add_argument("--videos", type=int, default=0, metavar="K", help="mp4 of the first K episodes per (policy, env)")
     parser.add_argument("--max-steps", type=int, default=None, help="step limit per episode (default: the task's)")
     parser.add_argument("--image-size", type=int, default=128, help="camera size for videos and image-less policies")
@@ -51,6 +56,7 @@ def run(args) -> int:
         image_size=args.image_size, render_images=args.render_images, retries=args.retries,
         step_timeout_s=args.step_timeout, render_threads=args.render_threads, address=args.address,
         env_options=parse_env_options(args.env_option), allow_train_seeds=args.allow_train_seeds,
+        execution=args.execution,
     )
     summary = evaluate(config)
     print(f"{summary.ran} episodes run, {summary.skipped} already recorded, {summary.planned} planned "
