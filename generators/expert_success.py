@@ -1,7 +1,10 @@
-"""Expert success rates: each env's expert, state-only, on seeds 0..N-1, across Ray workers.
+"""Expert success rates: each env's expert, state-only, on seeds B..B+N-1, across Ray workers.
 
-`measure_experts` returns {env id: {"episodes", "success", "mean_steps", "s_per_episode"}}, the
-JSON that `farm experts --json` writes and docs/expert-success.md is rendered from.
+B defaults to the evaluation range (envs.seeds.EVALUATION_SEED_BASE): the experts were written and
+tuned on seeds 0-49, so a rate measured there is in-sample for them. `measure_experts` returns
+{env id: {"episodes", "success", "mean_steps", "s_per_episode", "base_seed"}}, the JSON that
+`farm experts --json` writes and docs/expert-success.md is rendered from (files without
+"base_seed" were measured from seed 0).
 """
 from __future__ import annotations
 
@@ -11,7 +14,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
+from envs.seeds import EVALUATION_SEED_BASE, range_of
 from generators.actors import EpisodeJob, EpisodeOutcome
+
+TUNING_DIR = "tuning-range"  # under the docs source: measurements on the seeds the experts were tuned on
+TUNING_SEEDS = "0-49"
 
 # The issue's targets: >= 90% on Meta-World and ManiSkill, >= 80% on robosuite's pick tasks and PyBullet.
 TARGETS: dict[str, float] = {
@@ -33,6 +40,7 @@ class ExpertTally:
     steps: int = 0
     seconds: float = 0.0
     errors: list[str] = field(default_factory=list)
+    base_seed: int = EVALUATION_SEED_BASE
 
     def add(self, outcome: EpisodeOutcome) -> None:
         r = outcome.result
@@ -50,6 +58,7 @@ class ExpertTally:
             "success": self.success,
             "mean_steps": round(self.steps / n, 2),
             "s_per_episode": round(self.seconds / n, 4),
+            "base_seed": self.base_seed,
         }
 
 
@@ -72,14 +81,19 @@ def trial_configs(patterns: list[str]) -> dict[str, dict[str, Any]]:
 
 
 class ExpertTrials:
-    """JobSource: every env x seeds 0..N-1, env-major so each worker keeps reusing one simulator."""
+    """JobSource: every env x seeds base_seed..base_seed+N-1, env-major so each worker keeps reusing
+    one simulator."""
 
-    def __init__(self, configs: dict[str, dict[str, Any]], seeds: int, progress=None):
+    def __init__(self, configs: dict[str, dict[str, Any]], seeds: int, progress=None,
+                 base_seed: int = EVALUATION_SEED_BASE):
         if seeds < 1:
             raise ValueError(f"--seeds must be >= 1, got {seeds}")
-        self.tallies = {env_id: ExpertTally() for env_id in configs}
+        if base_seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {base_seed}")
+        self.tallies = {env_id: ExpertTally(base_seed=base_seed) for env_id in configs}
         self._jobs: Iterator[EpisodeJob] = (
-            EpisodeJob(env_id, config, seed, record=False) for env_id, config in configs.items() for seed in range(seeds)
+            EpisodeJob(env_id, config, base_seed + k, record=False)
+            for env_id, config in configs.items() for k in range(seeds)
         )
         self._progress = progress
 
@@ -98,9 +112,11 @@ class ExpertTrials:
 
 
 def measure_experts(
-    patterns: list[str], seeds: int, *, workers: int = 2, address: str | None = None, progress: bool = True
+    patterns: list[str], seeds: int, *, base_seed: int = EVALUATION_SEED_BASE, workers: int = 2,
+    address: str | None = None, progress: bool = True
 ) -> dict[str, dict[str, Any]]:
-    """Success of each matching env's expert on seeds 0..seeds-1 (see the module docstring)."""
+    """Success of each matching env's expert on seeds base_seed..base_seed+seeds-1 (see the module
+    docstring)."""
     from tqdm import tqdm
 
     from generators.scheduling import WorkerPool, ray_session, run_episodes
@@ -108,7 +124,7 @@ def measure_experts(
     configs = trial_configs(patterns)
     bar = tqdm(total=len(configs) * seeds, desc="experts", unit="ep", file=sys.stderr, disable=not progress,
                mininterval=0.5 if sys.stderr.isatty() else 10.0)
-    trials = ExpertTrials(configs, seeds, progress=bar)
+    trials = ExpertTrials(configs, seeds, progress=bar, base_seed=base_seed)
     with ray_session(address, workers):
         pool = WorkerPool(workers, cache_size=1)
         try:
@@ -146,35 +162,69 @@ def markdown_table(results: dict[str, dict[str, Any]]) -> str:
 
 
 def render_docs(source_dir: Path, out: Path) -> Path:
-    """(Re)write `out` (docs/expert-success.md) from every `source_dir/*.json`, one section per file."""
-    files = sorted(Path(source_dir).glob("*.json"))
+    """(Re)write `out` (docs/expert-success.md) from every `source_dir/*.json` (one section per file)
+    and, beside each family, its tuning-range measurement `source_dir/tuning-range/<family>.json`."""
+    source_dir = Path(source_dir)
+    measured, tuning = _read_results(source_dir), _read_results(source_dir / TUNING_DIR)
     sections = [
         "# Expert success rates",
         "",
-        "Each env's scripted expert, state-only, on seeds 0..N-1 (`farm experts --env ID --seeds N`).",
+        "Each env's scripted expert, state-only, on seeds B..B+N-1 (`farm experts --env ID --seeds N`; B is "
+        f"`--seed`, by default {EVALUATION_SEED_BASE}, the evaluation range of envs.seeds).",
+        f"The experts were written and tuned on seeds {TUNING_SEEDS}: their rates there are in-sample. "
+        f"Where they were measured, they follow each family, labelled \"tuning range\" "
+        f"(docs/expert-success/{TUNING_DIR}/).",
         "Regenerate this page with `farm experts --render-docs` after updating docs/expert-success/*.json.",
         "s/episode is the wall time of one episode inside a worker, on the machine that measured it.",
         "",
     ]
-    if not files:
-        sections.append(f"No measurements yet: write them with `farm experts ... --json {source_dir}/<family>.json`.")
-    total_k = total_n = 0
-    for path in files:
+    if not measured:
+        sections += [f"No held-out measurements yet: write them with `farm experts --env 'FAMILY/*' --json "
+                     f"{source_dir}/FAMILY.json`.", ""]
+    for family in sorted(set(measured) | set(tuning)):
+        for results, title in ((measured.get(family), family),
+                               (tuning.get(family), f"{family}, tuning range (seeds {TUNING_SEEDS})")):
+            if results:
+                k, n = _totals(results)
+                sections += [f"## {title}", "", f"{len(results)} envs, {k}/{n} episodes succeeded "
+                             f"({100.0 * k / max(n, 1):.1f}%), {seeds_label(results)}.", "",
+                             markdown_table(results), ""]
+    for group, what in ((measured, ""), (tuning, " in the tuning range")):
+        if group:
+            merged = {env: r for results in group.values() for env, r in results.items()}
+            k, n = _totals(merged)
+            share = f"{100.0 * k / max(n, 1):.1f}%"
+            sections += [f"Overall{what}: {k}/{n} episodes ({share}), {seeds_label(merged)}.", ""]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(sections))
+    return out
+
+
+def _read_results(directory: Path) -> dict[str, dict[str, Any]]:
+    """{file stem: results} of every `directory/*.json`, each checked."""
+    found = {}
+    for path in sorted(directory.glob("*.json")):
         try:
             results = json.loads(path.read_text())
         except json.JSONDecodeError as exc:
             raise ValueError(f"{path}: not valid JSON ({exc}); re-run `farm experts --json {path}`") from None
         _check_results(path, results)
-        k = sum(r["success"] for r in results.values())
-        n = sum(r["episodes"] for r in results.values())
-        total_k, total_n = total_k + k, total_n + n
-        sections += [f"## {path.stem}", "", f"{len(results)} envs, {k}/{n} episodes succeeded "
-                     f"({100.0 * k / max(n, 1):.1f}%).", "", markdown_table(results), ""]
-    if files:
-        sections += [f"Overall: {total_k}/{total_n} episodes ({100.0 * total_k / max(total_n, 1):.1f}%).", ""]
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("\n".join(sections))
-    return out
+        found[path.stem] = results
+    return found
+
+
+def _totals(results: dict[str, dict[str, Any]]) -> tuple[int, int]:
+    return sum(r["success"] for r in results.values()), sum(r["episodes"] for r in results.values())
+
+
+def seeds_label(results: dict[str, dict[str, Any]]) -> str:
+    """Which seeds `results` were measured on, e.g. `seeds 1000000-1000049 (evaluation range)`."""
+    spans = sorted({(r.get("base_seed", 0), r["episodes"]) for r in results.values()})
+    if not spans:
+        return "no seeds"
+    ranges = sorted({range_of(base) for base, _ in spans})
+    return (", ".join(f"seeds {b}-{b + n - 1}" for b, n in spans[:3]) + (", ..." if len(spans) > 3 else "")
+            + f" ({' and '.join(ranges)} range)")
 
 
 def _check_results(path: Path, results: Any) -> None:

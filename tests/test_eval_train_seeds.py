@@ -11,15 +11,20 @@ import sys
 import pytest
 import torch
 
-from envs.seeds import EVALUATION_SEED_BASE, GENERATION_SEED_BASE, RANGE_SIZE, VALIDATION_SEED_BASE
-from evaluation import EvalConfig, build_plan, read_records
-from farm.cli import build_parser
-from farm.cli import main as farm
-from generators.dataset import read_manifest
-from hpt.config import EmbodimentConfig, ModelConfig
-from hpt.policy import Policy
-from hpt.provenance import training_seeds
-from test_hpt_helpers import write_dataset
+# Set before Ray starts, so that its workers register the template env too.
+os.environ["FARM_ENV_MODULES"] = "envs._template.template"
+
+from envs.seeds import (EVALUATION_SEED_BASE, GENERATION_SEED_BASE, RANGE_SIZE,  # noqa: E402
+                        VALIDATION_SEED_BASE)
+from evaluation import EvalConfig, build_plan, read_records  # noqa: E402
+from farm.cli import build_parser  # noqa: E402
+from farm.cli import main as farm  # noqa: E402
+from generators.dataset import read_manifest  # noqa: E402
+from generators.expert_success import render_docs  # noqa: E402
+from hpt.config import EmbodimentConfig, ModelConfig  # noqa: E402
+from hpt.policy import Policy  # noqa: E402
+from hpt.provenance import training_seeds  # noqa: E402
+from test_hpt_helpers import write_dataset  # noqa: E402
 
 ENV = "template/planar2/reach"
 MODULE = "envs._template.template"
@@ -46,11 +51,14 @@ def test_default_ranges_are_disjoint_and_the_defaults_use_them(trained):
     bases = [GENERATION_SEED_BASE, VALIDATION_SEED_BASE, EVALUATION_SEED_BASE]
     assert all(a + RANGE_SIZE <= b for a, b in zip(bases, bases[1:]))
     parser = build_parser()
-    assert parser.parse_args(["eval", "--policy", "random", "--episodes", "1", "--out", "x"]).seed == EVALUATION_SEED_BASE
+    eval_args = parser.parse_args(["eval", "--policy", "random", "--episodes", "1", "--out", "x"])
+    assert eval_args.seed == EVALUATION_SEED_BASE
+    assert parser.parse_args(["experts", "--env", ENV]).seed == EVALUATION_SEED_BASE
     data, ckpt = trained
     assert min(_kept_seeds(data)) >= GENERATION_SEED_BASE and max(_kept_seeds(data)) < VALIDATION_SEED_BASE
     # The checkpoint at the default seeds: planned, nothing in-sample.
-    plan = build_plan(EvalConfig(policies=[str(ckpt)], envs=[ENV], out="unused", episodes=3, env_modules=[MODULE]))
+    plan = build_plan(EvalConfig(policies=[str(ckpt)], envs=[ENV], out="unused", episodes=3,
+                                 env_modules=[MODULE]))
     assert [t.seed for t in plan.tasks] == [EVALUATION_SEED_BASE + k for k in range(3)]
     assert not plan.in_sample and plan.in_sample_of(plan.tasks[0].key) is False
 
@@ -72,8 +80,9 @@ def test_eval_refuses_training_seeds_before_ray_starts(trained, tmp_path):
     code = ("import sys, ray; from farm.cli import main; rc = main(sys.argv[1:]); "
             "print('ray started:', ray.is_initialized()); sys.exit(rc)")
     done = subprocess.run(
-        [sys.executable, "-c", code, "eval", "--policy", str(ckpt), "--env", ENV, "--episodes", "5", "--seed", "0",
-         "--out", str(out)], capture_output=True, text=True, env={**os.environ, "FARM_ENV_MODULES": MODULE})
+        [sys.executable, "-c", code, "eval", "--policy", str(ckpt), "--env", ENV, "--episodes", "5",
+         "--seed", "0", "--out", str(out)], capture_output=True, text=True,
+        env={**os.environ, "FARM_ENV_MODULES": MODULE})
     assert done.returncode == 2, done.stderr
     assert "ray started: False" in done.stdout
     error = done.stderr.strip().splitlines()[-1]
@@ -132,7 +141,33 @@ def test_a_checkpoint_without_a_record_is_evaluated_with_seeds_unknown(tmp_path,
     config = ModelConfig(size="small", num_blocks=1, encoder="none", action_horizon=4,
                          embodiments={"template_planar2": EmbodimentConfig(6, 2)})
     Policy(config).save(tmp_path / "unrecorded")
-    plan = build_plan(EvalConfig(policies=[str(tmp_path / "unrecorded")], envs=[ENV], out=str(tmp_path / "run"),
-                                 episodes=2, base_seed=0))
+    plan = build_plan(EvalConfig(policies=[str(tmp_path / "unrecorded")], envs=[ENV],
+                                 out=str(tmp_path / "run"), episodes=2, base_seed=0))
     assert plan.in_sample_of(plan.tasks[0].key) is None
     assert "'unrecorded': training seeds unknown" in capsys.readouterr().err
+
+
+def test_experts_measure_the_evaluation_range_unless_told(ray_local, tmp_path, capsys):
+    out = tmp_path / "template.json"
+    assert farm(["experts", "--env", ENV, "--seeds", "2", "--seed", str(VALIDATION_SEED_BASE),
+                 "--workers", "2", "--json", str(out), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert f"seeds {VALIDATION_SEED_BASE}-{VALIDATION_SEED_BASE + 1} (validation range):" in printed
+    assert json.loads(out.read_text())[ENV]["base_seed"] == VALIDATION_SEED_BASE
+
+
+def test_expert_tables_show_tuning_range_figures_beside_held_out_ones(tmp_path):
+    source = tmp_path / "expert-success"
+    (source / "tuning-range").mkdir(parents=True)
+    row = {"episodes": 50, "mean_steps": 20.0, "s_per_episode": 0.01}
+    held_out_row = {**row, "success": 48, "base_seed": EVALUATION_SEED_BASE}
+    (source / "template.json").write_text(json.dumps({ENV: held_out_row}))
+    (source / "tuning-range" / "template.json").write_text(json.dumps({ENV: {**row, "success": 50}}))
+    page = render_docs(source, tmp_path / "page.md").read_text()
+    held_out = page.index("## template\n")
+    tuning = page.index("## template, tuning range (seeds 0-49)\n")
+    assert held_out < tuning
+    assert f"48/50 episodes succeeded (96.0%), seeds {EVALUATION_SEED_BASE}-{EVALUATION_SEED_BASE + 49} " \
+           "(evaluation range)" in page[held_out:tuning]
+    assert "50/50 episodes succeeded (100.0%), seeds 0-49 (generation range)" in page[tuning:]
+    assert "Overall: 48/50" in page and "Overall in the tuning range: 50/50" in page
