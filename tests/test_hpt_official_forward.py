@@ -298,3 +298,14 @@ def test_unsupported_official_settings_are_refused_by_name(tmp_path):
     OmegaConf.save(OmegaConf.create(cfg), tmp_path / "m" / "config.yaml")
     with pytest.raises(ValueError, match="section 'network' does not resolve"):
         load_official_model(tmp_path / "m")
+
+
+def test_an_official_model_saved_as_a_farm_checkpoint_keeps_the_official_behaviour(tmp_path):
+    from hpt.policy import Policy
+
+    model = write_official_model(tmp_path / "m", official_cfg(modalities=["state"], observation_horizon=2), seed=7)
+    load_official_model(tmp_path / "m").save(tmp_path / "farm")
+    again = Policy.load(tmp_path / "farm")
+    assert again.execution.label == "replan:1" and not again.config.pad_history
+    states = episode(5, seed=8)
+    assert np.allclose(act_episode(again, states), official_get_action(model, states, 2, 1), atol=1e-5)
