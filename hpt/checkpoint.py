@@ -56,7 +56,8 @@ def save_checkpoint(policy, directory: str | os.PathLike, train_state: dict[str,
 
 def damaged(directory: str | os.PathLike) -> str:
     """What to do about a damaged file of checkpoint `directory`."""
-    return f"copy the checkpoint {directory} again from where it came from, or re-run the `farm train` that wrote it"
+    return (f"copy the checkpoint {directory} again from where it came from, or re-run the `farm train` "
+            "that wrote it")
 
 
 def _read_json(path: Path, fix: str) -> dict[str, Any]:
@@ -83,11 +84,13 @@ def _type_problem(value: Any, hint: Any, where: str) -> str | None:
             return f"{where} is {value!r}, expected a list"
         if origin is tuple:
             return None
-        return next((p for i, v in enumerate(value) if (p := _type_problem(v, args[0], f"{where}[{i}]"))), None)
+        problems = (_type_problem(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        return next((p for p in problems if p), None)
     if origin is dict:
         if not isinstance(value, dict):
             return f"{where} is {value!r}, expected an object"
-        return next((p for k, v in value.items() if (p := _type_problem(v, args[1], f"{where}.{k}"))), None)
+        problems = (_type_problem(v, args[1], f"{where}.{k}") for k, v in value.items())
+        return next((p for p in problems if p), None)
     if hint is Any or not isinstance(hint, type):
         return None  # a form this check does not know (Literal, ...): ModelConfig's own checks judge it
     expected = {float: (int, float)}.get(hint, (hint,))
@@ -101,8 +104,9 @@ def _fields_problem(value: Any, cls: type, where: str) -> str | None:
     if not isinstance(value, dict):
         return f"{where} is {value!r}, expected an object"
     hints = typing.get_type_hints(cls)
-    return next((p for f in fields(cls) if f.name in value
-                 if (p := _type_problem(value[f.name], hints[f.name], f"{where}.{f.name}"))), None)
+    problems = (_type_problem(value[f.name], hints[f.name], f"{where}.{f.name}")
+                for f in fields(cls) if f.name in value)
+    return next((p for p in problems if p), None)
 
 
 def read_config(directory: str | os.PathLike) -> ModelConfig:
@@ -169,12 +173,13 @@ def torch_load_safely(path: str | os.PathLike, fix: str) -> Any:
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
-        reason = next((line.strip() for line in str(exc).splitlines() if "nsupported" in line), "not a torch file")
-        raise ValueError(f"{path}: refused, it holds more than tensors and plain data ({reason}); nothing in it "
-                         f"was run; {fix}") from None
+        lines = str(exc).splitlines()
+        reason = next((line.strip() for line in lines if "nsupported" in line), "not a torch file")
+        raise ValueError(f"{path}: refused, it holds more than tensors and plain data ({reason}); "
+                         f"nothing in it was run; {fix}") from None
     except (RuntimeError, EOFError, OSError) as exc:
-        raise ValueError(f"{path}: unreadable (truncated or not a torch file: {str(exc).splitlines()[0][:200]}); "
-                         f"{fix}") from None
+        first = (str(exc).splitlines() or [type(exc).__name__])[0][:200]
+        raise ValueError(f"{path}: unreadable (truncated or not a torch file: {first}); {fix}") from None
 
 
 def pick_device(device: str | torch.device | None) -> torch.device:

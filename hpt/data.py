@@ -123,8 +123,8 @@ def load_domain_data(directory: str | Path, encoder, encoder_device: torch.devic
     states, actions = [], []
     for i, (state, action) in enumerate(ds.state_actions()):
         if not (np.all(np.isfinite(state)) and np.all(np.isfinite(action))):
-            raise DatasetError(f"{shard_of(ds, i)}: episode {i} of {directory} has non-finite states or actions; "
-                               f"{REGENERATE} (`farm verify {directory}` lists every problem)")
+            raise DatasetError(f"{shard_of(ds, i)}: episode {i} of {directory} has non-finite states or "
+                               f"actions; {REGENERATE} (`farm verify {directory}` lists every problem)")
         states.append(np.asarray(state, np.float32))
         actions.append(np.asarray(action, np.float32))
 

@@ -26,7 +26,8 @@ SHARD = "shard-00000.hdf5"
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    return write_dataset(tmp_path_factory.mktemp("data") / "toy__arm__reach", episodes=4, steps=12, cameras=())
+    root = tmp_path_factory.mktemp("data")
+    return write_dataset(root / "toy__arm__reach", episodes=4, steps=12, cameras=())
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +68,7 @@ def flip_a_header_bit(d):
 
 
 def zero_a_shard(d):
-    """What two writers of one shard left behind: episodes of zeros, and a manifest sha256 that matches them."""
+    """What two writers of one shard left behind: episodes of zeros, a manifest sha256 that matches them."""
     shard = d / SHARD
     with h5py.File(shard, "r+") as f:
         for key in f["data"]:
@@ -78,7 +79,8 @@ def zero_a_shard(d):
     (d / MANIFEST).write_text(json.dumps(manifest))
 
 
-@pytest.mark.parametrize("corrupt", [change_an_action, flip_a_header_bit, zero_a_shard], ids=lambda f: f.__name__)
+@pytest.mark.parametrize("corrupt", [change_an_action, flip_a_header_bit, zero_a_shard],
+                         ids=lambda f: f.__name__)
 def test_train_refuses_corrupt_data_before_a_step(dataset, tmp_path, capsys, corrupt):
     d = shutil.copytree(dataset, tmp_path / dataset.name)
     corrupt(d)
@@ -93,7 +95,8 @@ def test_non_finite_loaded_values_name_their_shard(dataset, tmp_path):
     d = shutil.copytree(dataset, tmp_path / dataset.name)
     with h5py.File(d / "shard-00001.hdf5", "r+") as f:
         f["data/demo_3/actions"][2, 1] = np.nan
-    with pytest.raises(DatasetError, match=f"{d / 'shard-00001.hdf5'}: episode 3 .*non-finite.*farm generate"):
+    shard = d / "shard-00001.hdf5"
+    with pytest.raises(DatasetError, match=f"{shard}: episode 3 .*non-finite.*farm generate"):
         load_domain_data(d, None, torch.device("cpu"), seed=0)
 
 
@@ -133,7 +136,8 @@ def test_a_crafted_train_state_is_refused_and_never_run(own_checkpoint, dataset,
 
 def test_crafted_official_and_resnet_weights_are_refused_and_never_run(dataset, tmp_path, capsys):
     marker = tmp_path / "marker"
-    official = write_official(tmp_path / "official", official_trunk_state(d=64, blocks=1), d=64, blocks=1, heads=4)
+    trunk = official_trunk_state(d=64, blocks=1)
+    official = write_official(tmp_path / "official", trunk, d=64, blocks=1, heads=4)
     raw_pickle(official / "trunk.pth", marker)
     assert farm(["train", "--data", str(dataset), "--out", str(tmp_path / "a"), "--steps", "1", "--init",
                  str(official), *TINY]) == 2
@@ -170,26 +174,33 @@ def reshape_a_trunk_tensor(path):
 DAMAGE = {  # name: (file, how, what the message says about it)
     "weights-truncated": ("model.safetensors", truncate, "not a readable safetensors file"),
     "weights-of-another-shape": ("model.safetensors", reshape_a_trunk_tensor, "does not match"),
-    "config-wrong-type": ("config.json", edit_config(lambda m: m.update(num_blocks="one")), "model.num_blocks is 'one'"),
-    "config-wrong-nested-type": ("config.json", edit_config(lambda m: m["embodiments"]["toy_arm"].update(state_dim=[6])),
+    "config-wrong-type": ("config.json", edit_config(lambda m: m.update(num_blocks="one")),
+                          "model.num_blocks is 'one'"),
+    "config-wrong-nested-type": ("config.json",
+                                 edit_config(lambda m: m["embodiments"]["toy_arm"].update(state_dim=[6])),
                                  "model.embodiments.toy_arm.state_dim is [6]"),
-    "config-not-json": ("config.json", lambda p: p.write_bytes(np.random.default_rng(0).bytes(64)), "not valid JSON"),
+    "config-not-json": ("config.json", lambda p: p.write_bytes(np.random.default_rng(0).bytes(64)),
+                        "not valid JSON"),
     "config-a-json-list": ("config.json", lambda p: p.write_text("[1, 2]"), "holds a JSON list"),
     "normalizers-not-json": ("normalizers.json", lambda p: p.write_text('{"toy_arm": '), "not valid JSON"),
     "train-state-truncated": ("train_state.pt", truncate, "unreadable (truncated"),
+    "train-state-empty": ("train_state.pt", lambda p: p.write_bytes(b""), "unreadable (truncated"),
 }
 COMMANDS = {
     "train --init": lambda ck, data, tmp: ["train", "--data", data, "--out", str(tmp / "new"), "--steps", "1",
                                            "--init", ck, *TINY],
-    "train --resume": lambda ck, data, tmp: ["train", "--data", data, "--out", ck, "--steps", "4", "--resume", *TINY],
+    "train --resume": lambda ck, data, tmp: ["train", "--data", data, "--out", ck, "--steps", "4", "--resume",
+                                             *TINY],
     "eval --policy": lambda ck, data, tmp: ["eval", "--policy", ck, "--env", ENV, "--episodes", "1",
                                             "--out", str(tmp / "eval")],
 }
-CASES = [(d, c) for d in DAMAGE for c in COMMANDS if DAMAGE[d][0] != "train_state.pt" or c == "train --resume"]
+CASES = [(d, c) for d in DAMAGE for c in COMMANDS
+         if DAMAGE[d][0] != "train_state.pt" or c == "train --resume"]  # only --resume reads train_state.pt
 
 
 @pytest.mark.parametrize("damage,command", CASES, ids=[f"{d}-{c.replace(' --', '-')}" for d, c in CASES])
-def test_a_damaged_checkpoint_file_is_named_with_the_fix(own_checkpoint, dataset, tmp_path, capsys, damage, command):
+def test_a_damaged_checkpoint_file_is_named_with_the_fix(own_checkpoint, dataset, tmp_path, capsys, damage,
+                                                         command):
     file, how, says = DAMAGE[damage]
     how(own_checkpoint / file)
     metrics = (own_checkpoint / "metrics.jsonl").read_text()
