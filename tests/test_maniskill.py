@@ -41,7 +41,8 @@ def test_env_passes_check_state_only(env_id):
     env = envs.make(env_id, render_images=False)
     _assert_spec_matches_simulator(env)
     assert env.maniskill_env.obs_mode == "state"  # no sensor rendering in state-only mode
-    # Gymnasium's checker rejects the empty images Dict of state-only envs; the camera test runs it.
+    # Gymnasium's checker costs several more ManiSkill resets; the camera test and
+    # tests/test_gymnasium_registry.py (state-only too) run it.
     assert envs.check(env, steps=3, gymnasium_checker=False)[-1] == "close_releases_renderer"
     with pytest.raises(RuntimeError, match="closed"):
         env.maniskill_env
