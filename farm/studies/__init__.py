@@ -1,0 +1,1 @@
+"""Studies: experiments that chain generation, training and evaluation (`farm study NAME`)."""
