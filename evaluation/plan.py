@@ -93,7 +93,8 @@ class EvalPlan:
         return next(p for p in self.policies if p.name == name)
 
     def in_sample_of(self, key: EpisodeKey) -> bool | None:
-        """Whether episode `key` runs on a training seed of its policy (None: the checkpoint's are unknown)."""
+        """Whether episode `key` runs on a training seed of its policy (None: the checkpoint's training
+        seeds are unknown)."""
         if key.policy in self.seeds_unknown:
             return None
         return key in self.in_sample
@@ -148,7 +149,8 @@ def check_training_seeds(config: EvalConfig, policies: list[PolicyRef],
                   "datasets), so in-sample episodes cannot be told apart")
             continue
         for init in seen.unknown:
-            _note(f"checkpoint {policy.name!r}: the training seeds of its --init checkpoint {init} are unknown")
+            _note(f"checkpoint {policy.name!r}: the training seeds of its --init checkpoint {init} are "
+                  "unknown")
         for env_id in env_ids:
             overlap = seen.overlap(env_id, seeds)
             in_sample.update(EpisodeKey(policy.name, env_id, s) for s in overlap)
@@ -158,10 +160,10 @@ def check_training_seeds(config: EvalConfig, policies: list[PolicyRef],
     if clashes and not config.allow_train_seeds:
         raise ValueError(
             f"{'; '.join(clashes)}, and this evaluation runs seeds {seeds.start}-{seeds.stop - 1} "
-            f"(--seed {config.base_seed}, --episodes {config.episodes}): those episodes would replay the initial "
-            f"states of its own demonstrations. Evaluate on held-out seeds with --seed {EVALUATION_SEED_BASE} "
-            f"(the default; --seed {VALIDATION_SEED_BASE} to choose settings), or pass --allow-train-seeds to "
-            "run them anyway, marked in-sample in the records and the report")
+            f"(--seed {config.base_seed}, --episodes {config.episodes}): those episodes would replay the "
+            f"initial states of its own demonstrations. Evaluate on held-out seeds with --seed "
+            f"{EVALUATION_SEED_BASE} (the default; --seed {VALIDATION_SEED_BASE} to choose settings), or pass "
+            "--allow-train-seeds to run them anyway, marked in-sample in the records and the report")
     return frozenset(in_sample), frozenset(unknown)
 
 

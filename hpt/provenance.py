@@ -61,10 +61,12 @@ def dataset_record(directory: str | os.PathLike) -> dict[str, Any]:
         raise DatasetError(f"{path}: cannot read the episodes' seeds ({type(exc).__name__}: {exc}); "
                            "re-run the `farm generate` that wrote it") from None
     return {"env_id": manifest["env_id"], "path": str(Path(directory).resolve()),
-            "manifest_sha256": hashlib.sha256(raw).hexdigest(), "episodes": len(seeds), "seeds": seed_ranges(seeds)}
+            "manifest_sha256": hashlib.sha256(raw).hexdigest(), "episodes": len(seeds),
+            "seeds": seed_ranges(seeds)}
 
 
-def training_record(data: list[str], init: str | None = None, previous: dict[str, Any] | None = None) -> dict[str, Any]:
+def training_record(data: list[str], init: str | None = None,
+                    previous: dict[str, Any] | None = None) -> dict[str, Any]:
     """The `trained_on` of a run on `data` (dataset directories), from `init` or continuing a
     checkpoint whose record was `previous` (--resume: what it was trained on before stays in)."""
     datasets = [dataset_record(d) for d in data]
@@ -85,15 +87,16 @@ def training_record(data: list[str], init: str | None = None, previous: dict[str
 
 
 def read_training_record(directory: str | os.PathLike) -> dict[str, Any] | None:
-    """The `trained_on` of checkpoint `directory`, or None when it has none (older, or not from `farm train`)."""
+    """The `trained_on` of checkpoint `directory`, or None when it has none (older, or not written by
+    `farm train`)."""
     path = Path(directory) / "config.json"
     try:
         record = json.loads(path.read_text()).get(TRAINED_ON)
     except (OSError, json.JSONDecodeError, AttributeError):
         return None  # reading the checkpoint itself reports what is wrong with its config.json
     if record is not None and not isinstance(record, dict):
-        raise ValueError(f"{path}: trained_on is {record!r}, not a record of datasets; re-run the `farm train` "
-                         "that wrote it")
+        raise ValueError(f"{path}: trained_on is {record!r}, not a record of datasets; re-run the "
+                         "`farm train` that wrote it")
     return record
 
 
@@ -102,7 +105,7 @@ class TrainingSeeds:
     """Seeds a checkpoint has seen, per env id, through its datasets and those of its --init chain."""
 
     by_env: dict[str, list[list[int]]] = field(default_factory=dict)
-    unknown: list[str] = field(default_factory=list)  # checkpoints in the chain with no record (official ones)
+    unknown: list[str] = field(default_factory=list)  # checkpoints in the chain with no record (official)
 
     def overlap(self, env_id: str, seeds: range) -> list[int]:
         """Those of `seeds` that are training seeds of `env_id`."""
