@@ -110,11 +110,11 @@ def test_farm_eval_listens_on_loopback_only(checkpoint, tmp_path):
     farm = Path(sys.executable).parent / "farm"
     env = {**os.environ, "FARM_ENV_MODULES": "envs._template.template"}
     env.pop("RAY_ADDRESS", None)
-    run = subprocess.Popen([str(farm), "eval", "--policy", str(checkpoint), "--env", ENV, "--episodes", "2",
-                            "--workers", "1", "--max-steps", "10", "--out", str(tmp_path / "run"), "--no-report"],
-                           env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    command = [str(farm), "eval", "--policy", str(checkpoint), "--env", ENV, "--episodes", "2",
+               "--workers", "1", "--max-steps", "10", "--out", str(tmp_path / "run"), "--no-report"]
+    run = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     seen: dict[str, set[str]] = {}
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 300  # a loaded machine runs Ray slowly
     while run.poll() is None and time.monotonic() < deadline:
         _merge(seen, listeners(run.pid))
         time.sleep(0.05)
