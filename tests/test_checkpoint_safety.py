@@ -12,6 +12,7 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
+import envs
 from farm.cli import main as farm
 from generators.dataset import MANIFEST, DatasetError, FarmDataset, sha256_file
 from hpt.data import load_domain_data
@@ -20,7 +21,7 @@ from test_hpt_official import official_trunk_state, write_official
 
 torch.set_num_threads(1)
 TINY = ["--num-blocks", "1", "--batch-size", "4", "--no-progress", "--threads", "1", "--encoder", "none"]
-ENV = "template/planar2/reach"  # never reached: the policy is refused first
+ENV = envs.registry.all_specs()[0].id  # any registered env: the policy is refused before one is made
 SHARD = "shard-00000.hdf5"
 
 
