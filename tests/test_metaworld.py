@@ -50,7 +50,7 @@ def test_registration_works_without_metaworld_or_mujoco():
 @pytest.mark.parametrize("env_id", ALL_IDS)
 def test_every_task_passes_the_state_only_check(env_id):
     env = envs.make(env_id, render_images=False)
-    # Gymnasium's own checker rejects the empty image Dict of state-only envs; it runs with cameras below.
+    # Gymnasium's own checker runs with cameras below, and state-only in tests/test_gymnasium_registry.py.
     assert envs.check(env, steps=3, gymnasium_checker=False)[-1] == "close_releases_renderer"
 
 
