@@ -141,7 +141,7 @@ def test_fetch_expert_succeeds(task):
 
 
 def test_fetch_slide_expert_succeeds_on_most_seeds():
-    # Nine strikes in ten land (docs/expert-success/gymnasium.json); seeds 0-7 all did when measured.
+    # Nine strikes in ten land (docs/expert-success/tuning-range/gymnasium.json); seeds 0-7 all did when measured.
     env = envs.make("gymnasium/fetch/slide", render_images=False)
     expert = expert_for("gymnasium/fetch/slide")
     wins = sum(rollout(env, expert, seed, record=False)[1].success for seed in range(8))
