@@ -148,6 +148,7 @@ class _Run:
 
         self.servers.start()
         self._start_workers(self._worker_count(len(todo)))
+        self.store.begin()  # Ray is up and its workers can make every env: from here on the run counts
         queue = deque(todo)
         self._prepare_envs(queue)
         self.cpu.start(self.workers)

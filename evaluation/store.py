@@ -37,7 +37,7 @@ def read_records(out: str | Path) -> list[EpisodeRecord]:
     for number, line in _complete_lines(path):
         try:
             record = EpisodeRecord.from_json(json.loads(line))
-        except (json.JSONDecodeError, TypeError, ValueError) as exc:
+        except (TypeError, ValueError, AttributeError) as exc:  # not JSON, not an object, not a record
             raise StoreError(f"{path}:{number}: not an episode record ({exc}); fix or remove that line") from None
         seen.setdefault(record.key, record)
     return list(seen.values())
@@ -69,7 +69,7 @@ def read_run_settings(out: str | Path) -> dict[str, Any] | None:
     if not path.exists():
         return None
     try:
-        settings = json.loads(path.read_bytes())
+        settings = json.loads(path.read_bytes().decode("utf-8"))
     except ValueError:  # not UTF-8 or not JSON
         settings = None
     if not isinstance(settings, dict):

@@ -14,6 +14,7 @@ so a resumed run produces the same arrays as an uninterrupted one.
 from __future__ import annotations
 
 import datetime as _dt
+import errno
 import hashlib
 import json
 import os
@@ -102,25 +103,125 @@ def sha256_file(path: Path) -> str:
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:
+    """Replace `path` with `obj` as JSON, all or nothing (a failed write leaves the old file and no .tmp)."""
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
+    try:
+        with open(tmp, "w") as f:
+            json.dump(obj, f, indent=1)
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise no_space_error(path, exc) or exc
     os.replace(tmp, path)
 
 
+# What a manifest must hold for the readers (verify, training, export, render) to use it.
+_MANIFEST_FIELDS = {"env_id": str, "env_config": dict, "embodiment": dict, "shards": list, "counts": dict}
+_SHARD_FIELDS = {"file": str, "episodes": int, "sha256": str}
+
+
 def read_manifest(directory: str | os.PathLike) -> dict[str, Any]:
+    """A dataset's manifest, or a DatasetError naming the file and the fix (missing, not JSON, not a
+    farm manifest, fields missing or of the wrong type)."""
     path = Path(directory) / MANIFEST
     if not path.exists():
         raise DatasetError(f"{directory}: no {MANIFEST}; is this a dataset directory made by `farm generate`?")
+    rebuild = f"move {directory} away and re-run its `farm generate` command to regenerate it"
     try:
-        manifest = json.loads(path.read_text())
+        manifest = json.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError:
+        raise DatasetError(f"{path}: not text (corrupt, or not a manifest); {rebuild}") from None
     except json.JSONDecodeError as exc:
-        raise DatasetError(f"{path}: not valid JSON ({exc}); re-run `farm generate` to rebuild it") from None
+        raise DatasetError(f"{path}: not valid JSON ({exc}); {rebuild}") from None
+    if not isinstance(manifest, dict):
+        kind = type(manifest).__name__
+        raise DatasetError(f"{path}: holds a JSON {kind}, not a manifest object; {rebuild}")
     if manifest.get("format") != FORMAT:
         raise DatasetError(f"{path}: format {manifest.get('format')!r} is not {FORMAT!r}")
+    problem = _manifest_problem(manifest)
+    if problem:
+        raise DatasetError(f"{path}: {problem} (corrupt or edited); {rebuild}")
     return manifest
+
+
+def _manifest_problem(manifest: dict[str, Any]) -> str | None:
+    for key, kind in _MANIFEST_FIELDS.items():
+        if not isinstance(manifest.get(key), kind):
+            return f"{key!r} is {type(manifest.get(key)).__name__}, not {kind.__name__}"
+    for i, shard in enumerate(manifest["shards"]):
+        bad = [k for k, kind in _SHARD_FIELDS.items()
+               if not isinstance(shard, dict) or not isinstance(shard.get(k), kind)]
+        if bad:
+            return f"shards[{i}] lacks a valid {bad[0]!r}"
+    if not isinstance(manifest["counts"].get("kept"), int):
+        return "counts has no integer 'kept'"
+    return None
+
+
+def read_json_file(path: Path, what: str, fix: str) -> dict[str, Any]:
+    """A JSON object from `path`, or a DatasetError naming the file, what it should be, and `fix`."""
+    try:
+        value = json.loads(path.read_bytes().decode("utf-8"))
+    except ValueError:  # not UTF-8 or not JSON
+        value = None
+    if not isinstance(value, dict):
+        raise DatasetError(f"{path}: not a JSON object of {what} (corrupt); {fix}")
+    return value
+
+
+# ---- disk space ------------------------------------------------------------------------------
+# A shard's file space is reserved (posix_fallocate) before each episode is written into it, so
+# HDF5 itself never meets a full disk: after a failed write its objects cannot be closed safely
+# (the close is retried when they are freed, and h5py crashed the process doing so). A reservation
+# that fails is the "disk full" error, raised before any byte of the episode is written.
+RESERVE_BYTES = 256 * 2**10  # headroom for the metadata HDF5 writes when a shard is closed
+EPISODE_OVERHEAD_BYTES = 16 * 2**10  # object headers and index nodes of one demo group (~10 objects)
+NO_SPACE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)  # disk full, quota, file size limit
+
+
+class DiskFullError(DatasetError):
+    """The disk (or quota) of an output directory cannot take what the next write needs."""
+
+
+def no_space_error(path: Path, exc: OSError) -> DiskFullError | None:
+    """The DiskFullError for an OSError that means "no space" (ENOSPC, quota, file size limit), else None."""
+    if exc.errno not in NO_SPACE_ERRNOS:
+        return None
+    return DiskFullError(f"no space left on {path.parent} ({exc.strerror} writing {path.name}; "
+                         f"{_free_mb(path.parent)} free); free some space or use another output directory, "
+                         "then run the same command again: everything committed before is kept")
+
+
+def free_bytes(directory: Path) -> int:
+    """Bytes an unprivileged writer may still use on the file system of `directory` (or of its
+    nearest existing parent)."""
+    existing = next(p for p in (directory, *directory.parents) if p.exists())
+    st = os.statvfs(existing)
+    return st.f_bavail * st.f_frsize
+
+
+def _free_mb(directory: Path) -> str:
+    try:
+        return f"{free_bytes(directory) / 2**20:.1f} MB"
+    except OSError:
+        return "? MB"
+
+
+def check_free_space(directory: Path, need: int, what: str) -> None:
+    """Raise DiskFullError unless the file system of `directory` has `need` bytes free for `what`."""
+    free = free_bytes(directory)
+    if free < need:
+        raise DiskFullError(f"no space left on {directory}: {free / 2**20:.1f} MB free, {what} needs at "
+                            f"least {need / 2**20:.1f} MB; free some space or use another output directory")
+
+
+def episode_bytes(ep: "Episode") -> int:
+    """An upper bound of the file space one episode takes in a shard (its arrays uncompressed)."""
+    arrays = [ep.states, ep.actions, ep.rewards, ep.dones, ep.sim_states, *ep.images.values()]
+    if ep.executed_actions is not None:
+        arrays.append(ep.executed_actions)
+    return sum(np.asarray(a).nbytes for a in arrays) + EPISODE_OVERHEAD_BYTES
 
 
 class ShardFile:
@@ -130,7 +231,17 @@ class ShardFile:
     def __init__(self, path: Path, env_args: dict[str, Any]):
         self.path = path
         self._tmp = path.with_name(path.name + ".tmp")
-        self._file = h5py.File(self._tmp, "w")
+        try:
+            self._file = h5py.File(self._tmp, "w")
+        except OSError as exc:  # HDF5 writes the superblock at once: a full disk fails here, cleanly
+            self._tmp.unlink(missing_ok=True)
+            raise no_space_error(self._tmp, exc) or exc
+        self._space = _Reservation(self._tmp)
+        try:
+            self._space.reserve(RESERVE_BYTES)
+        except BaseException:
+            self.abandon()
+            raise
         self._data = self._file.create_group("data")
         self._data.attrs["total"] = 0  # the sum of num_samples, set on close
         self._data.attrs["env_args"] = json.dumps(env_args)
@@ -139,7 +250,10 @@ class ShardFile:
         self._closing = False
 
     def add(self, k: int, ep: Episode) -> None:
-        """Write `ep` as demo_<k>; on any error (Ctrl-C included) no part of it stays in the file."""
+        """Write `ep` as demo_<k>; on any error (Ctrl-C included) no part of it stays in the file.
+        DiskFullError, before anything is written, when the disk cannot take it."""
+        # get_filesize(): the end of the space HDF5 has allocated in the file (not the reserved size)
+        self._space.reserve(self._file.id.get_filesize() + episode_bytes(ep) + RESERVE_BYTES)
         try:
             _write_demo(self._data, k, ep)
         except BaseException:
@@ -157,6 +271,7 @@ class ShardFile:
             self._closing = True
             self._data.attrs.modify("total", self._total)
             self._file.close()
+            self._space.release()
             self._file = None
         if self._digest is None:
             with open(self._tmp, "rb+") as f:
@@ -165,6 +280,57 @@ class ShardFile:
         if self._tmp.exists():
             os.replace(self._tmp, self.path)
         return self._digest
+
+    def abandon(self) -> None:
+        """Close and delete the unfinished file (its episodes were never committed: resume re-runs them)."""
+        if self._file is not None:
+            try:
+                self._file.close()  # safe: HDF5 never met a failed write (the space was reserved)
+            except (OSError, RuntimeError):
+                pass  # what it holds is deleted below
+            self._file = None
+        self._space.release(trim=False)
+        self._tmp.unlink(missing_ok=True)
+
+
+class _Reservation:
+    """File space reserved for a shard being written, ahead of HDF5's writes into it (see RESERVE_BYTES).
+
+    The reservation grows the file beyond what HDF5 writes; `release` lets HDF5 cut it back to the
+    end of its data (it truncates a file longer than its own end when it closes it for writing), so
+    the finished shard is byte for byte the file an unreserved write gives. Where the file system
+    cannot reserve (no fallocate), its free space is checked instead."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._fd: int | None = os.open(path, os.O_RDWR)
+        self.end = 0  # bytes reserved from the start of the file
+        self._fallocate = hasattr(os, "posix_fallocate")
+
+    def reserve(self, end: int) -> None:
+        if self._fd is None or end <= self.end:
+            return
+        if not self._fallocate:
+            need = end - os.fstat(self._fd).st_size
+            check_free_space(self.path.parent, need, f"the next episode of {self.path.name}")
+            return
+        try:
+            os.posix_fallocate(self._fd, self.end, end - self.end)
+        except OSError as exc:
+            error = no_space_error(self.path, exc)
+            if error is not None:
+                raise error from None
+            self._fallocate = False  # this file system cannot reserve space: check what is free instead
+            return self.reserve(end)
+        self.end = end
+
+    def release(self, trim: bool = True) -> None:
+        if self._fd is None:
+            return
+        os.close(self._fd)
+        self._fd = None
+        if trim and self.end and self.path.exists():
+            h5py.File(self.path, "r+").close()
 
 
 def _write_demo(data: h5py.Group, k: int, ep: Episode) -> None:
@@ -305,7 +471,8 @@ class FarmDataset:
         path = self.directory / STATS
         if not path.exists():
             raise DatasetError(f"{path}: missing; it is written when generation finishes (re-run `farm generate`)")
-        return json.loads(path.read_text())
+        return read_json_file(path, "dataset statistics",
+                              "re-run its `farm generate` command to write it again")
 
     def __len__(self) -> int:
         return len(self._index)

@@ -10,11 +10,13 @@ cameras and instruction so the export stays self-describing.
 """
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
 
 from generators.dataset import FarmDataset
+from generators.output_lock import LOCK_FILE
 
 STEPS_PER_CHUNK = 4096  # rows of state/action per zarr chunk
 
@@ -27,7 +29,8 @@ def export_hpt_zarr(dataset_dir: str | Path, out: str | Path) -> Path:
     out = Path(out)
     emb, cams = ds.embodiment, ds.cameras
     size = ds.manifest["env_config"]["image_size"]
-    root = zarr.open_group(str(out), mode="w", zarr_format=2)
+    _clear(out)
+    root = zarr.open_group(str(out), mode="a", zarr_format=2)
     root.attrs.update({"env_id": ds.env_id, "domain": emb["domain"], "cameras": cams,
                        "instruction": ds.manifest["instruction"], "state_names": emb["state_names"],
                        "action_names": emb["action_names"], "source": str(ds.directory)})
@@ -50,3 +53,17 @@ def export_hpt_zarr(dataset_dir: str | Path, out: str | Path) -> Path:
         ends.append((ends[-1] if ends else 0) + ep.num_samples)
     meta.create_array("episode_ends", shape=(len(ends),), dtype="int64")[:] = np.asarray(ends, np.int64)
     return out
+
+
+def _clear(out: Path) -> None:
+    """Empty `out` of an earlier export, as zarr's mode "w" would, but keep the lock `farm export`
+    holds there (mode "w" deletes it too, and a second export could then take the directory)."""
+    if not out.is_dir():
+        return
+    for path in out.iterdir():
+        if path.name == LOCK_FILE:
+            continue
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        else:
+            path.unlink()

@@ -131,7 +131,7 @@ def _same_file(fd: int, path: Path) -> bool:
 
 
 def _holder(fd: int) -> str:
-    """`\\`farm generate\\` (PID 123 on host)` from the holder's lock file (it may not have written it yet)."""
+    """How a refusal names the holder, e.g. `farm generate` (PID 123 on host), from its lock file."""
     try:
         info = json.loads(os.pread(fd, 4096, 0) or b"{}")
         who = f"`{info['command']}` (PID {info['pid']} on {info['host']})"

@@ -19,7 +19,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 from generators.actors import EpisodeJob, EpisodeOutcome
-from generators.dataset import DatasetError, DatasetWriter
+from generators.dataset import RESERVE_BYTES, DatasetError, DatasetWriter, check_free_space, free_bytes
+from generators.output_lock import lock_outputs
 from generators.recipe import EnvPlan
 
 SHARD_BYTES = 256 * 2**20  # aim for shard files of about this size (uncompressed)
@@ -31,11 +32,21 @@ class GenerationError(RuntimeError):
     """An env cannot produce episodes (its expert or simulator raises every time)."""
 
 
+def episode_bytes_estimate(plan: EnvPlan, max_steps: int) -> int:
+    """About the most one episode of `plan` takes before compression: its frames and 64 floats a step."""
+    frame = plan.config["image_size"] ** 2 * 3 * len(plan.cameras)
+    return max(1, frame * max_steps + 64 * max_steps * 4)
+
+
 def episodes_per_shard(plan: EnvPlan, max_steps: int) -> int:
     """Shard size in episodes, so that image shards stay near SHARD_BYTES (before compression)."""
-    frame = plan.config["image_size"] ** 2 * 3 * len(plan.cameras)
-    per_episode = max(1, frame * max_steps + 64 * max_steps * 4)
-    return max(1, min(MAX_EPISODES_PER_SHARD, SHARD_BYTES // per_episode))
+    return max(1, min(MAX_EPISODES_PER_SHARD, SHARD_BYTES // episode_bytes_estimate(plan, max_steps)))
+
+
+def _max_steps(plan: EnvPlan) -> int:
+    import envs
+
+    return plan.config["max_episode_steps"] or envs.spec(plan.env_id).task.max_episode_steps
 
 
 class EnvGeneration:
@@ -47,7 +58,7 @@ class EnvGeneration:
         spec = envs.spec(plan.env_id)
         self.plan = plan
         self.directory = out / spec.dirname
-        max_steps = plan.config["max_episode_steps"] or spec.task.max_episode_steps
+        max_steps = _max_steps(plan)
         self.writer = DatasetWriter(
             self.directory,
             env_id=plan.env_id,
@@ -261,34 +272,24 @@ def generate(
     started on a local Ray (or `address`) and closed at the end. `batch_size`: episodes per worker
     call (default: sized from each env's measured episode time, see generators.scheduling).
     """
-    from generators.scheduling import WorkerPool, ray_session
+    import envs
 
     start = time.perf_counter()
     out = Path(out)
-    generations = [EnvGeneration(p, out, i, progress) for i, p in enumerate(plans)]
-    for g in generations:
-        if g.writer.repaired:
-            print(f"{g.directory}: re-generating {', '.join(g.writer.repaired)} (missing or sha256 mismatch)",
-                  file=sys.stderr)
-    pending = [g for g in generations if not g.done]
-    stats = None
-    try:
-        if pending and pool is not None:
-            stats = _run(pool, pending, on_pool, on_commit, in_flight_per_worker, batch_size)
-        elif pending:
-            with ray_session(address, workers):
-                own_pool = WorkerPool(min(workers, _attempts_left(pending)), cache_size=2)
-                try:
-                    stats = _run(own_pool, pending, on_pool, on_commit, in_flight_per_worker, batch_size)
-                except BaseException:
-                    _flush(generations)  # first, so a second Ctrl-C cannot lose committed episodes
-                    own_pool.close(graceful=False)
-                    raise
-                own_pool.close()
-    except BaseException:
-        _flush(generations)
-        raise
-    manifests = {g.plan.env_id: g.finish() for g in generations}
+    # Each dataset directory is locked before anything in it is touched (a second run into it is
+    # refused here), and there must be room for an episode before Ray starts.
+    with lock_outputs([out / envs.spec(p.env_id).dirname for p in plans], "farm generate"):
+        _check_space_for_an_episode(plans, out)
+        generations = [EnvGeneration(p, out, i, progress) for i, p in enumerate(plans)]
+        for g in generations:
+            if g.writer.repaired:
+                print(f"{g.directory}: re-generating {', '.join(g.writer.repaired)} "
+                      "(missing or sha256 mismatch)", file=sys.stderr)
+        pending = [g for g in generations if not g.done]
+        _warn_if_short_of_space(pending, out)
+        stats = _generate_pending(generations, pending, workers, address, pool, on_pool, on_commit,
+                                  in_flight_per_worker, batch_size)
+        manifests = {g.plan.env_id: g.finish() for g in generations}
     return GenerationSummary(
         manifests=manifests,
         worker_deaths=stats.worker_deaths if stats else 0,
@@ -299,6 +300,49 @@ def generate(
         episode_cpu_s=stats.episode_cpu_s if stats else 0.0,
         errors={g.plan.env_id: g.errors for g in generations if g.errors},
     )
+
+
+def _generate_pending(generations, pending, workers, address, pool, on_pool, on_commit, in_flight_per_worker,
+                      batch_size):
+    """Run the pending envs' episodes on `pool` or a pool of `workers` of its own; on any error
+    (Ctrl-C, a full disk) what was committed is flushed first."""
+    from generators.scheduling import WorkerPool, ray_session
+
+    if not pending:
+        return None
+    try:
+        if pool is not None:
+            return _run(pool, pending, on_pool, on_commit, in_flight_per_worker, batch_size)
+        with ray_session(address, workers):
+            own_pool = WorkerPool(min(workers, _attempts_left(pending)), cache_size=2)
+            try:
+                stats = _run(own_pool, pending, on_pool, on_commit, in_flight_per_worker, batch_size)
+            except BaseException:
+                _flush(generations)  # first, so a second Ctrl-C cannot lose committed episodes
+                own_pool.close(graceful=False)
+                raise
+            own_pool.close()
+            return stats
+    except BaseException:
+        _flush(generations)
+        raise
+
+
+def _check_space_for_an_episode(plans: list[EnvPlan], out: Path) -> None:
+    """DiskFullError now, not after Ray started, when `out` cannot take even one episode."""
+    need = max(episode_bytes_estimate(p, _max_steps(p)) for p in plans) + RESERVE_BYTES if plans else 0
+    check_free_space(out, need, "one episode and its shard")
+
+
+def _warn_if_short_of_space(pending: list[EnvGeneration], out: Path) -> None:
+    """A warning when the episodes still to write may not fit (estimated before compression)."""
+    need = sum((g.plan.episodes - g.writer.kept) * episode_bytes_estimate(g.plan, _max_steps(g.plan))
+               for g in pending)
+    free = free_bytes(out)
+    if free < need:
+        print(f"warning: {out} has {free / 2**20:.1f} MB free; the episodes to write may take up to "
+              f"{need / 2**20:.1f} MB before compression. If the disk fills, the run stops with everything "
+              "committed kept, and the same command continues it later", file=sys.stderr)
 
 
 def _flush(generations: list[EnvGeneration]) -> None:

@@ -13,7 +13,7 @@ manifest lists.
 """
 from __future__ import annotations
 
-import json
+import contextlib
 import os
 import shutil
 import sys
@@ -36,10 +36,12 @@ from generators.dataset import (
     demo_keys,
     git_sha,
     read_episode,
+    read_manifest,
     sha256_file,
     utc_now,
     write_json_atomic,
 )
+from generators.output_lock import lock_outputs
 from generators.replay import STATE_ATOL, StateCheck, render_config, rerender_steps
 
 # Finished episodes held while an earlier one still renders, per worker: bounds the driver's memory.
@@ -93,38 +95,43 @@ def render_datasets(plans: list[RenderPlan], pool_size: int, *, progress: bool =
                     on_pool: Callable[[Any], None] | None = None,
                     on_commit: Callable[[int], None] | None = None,
                     on_done: Callable[[RenderPlan, RenderSummary], None] | None = None,
-                    pool=None) -> list[RenderSummary]:
+                    pool=None, address: str | None = None) -> list[RenderSummary]:
     """Render the plans on one pool of `pool_size` workers, made when the first episode needs it
-    (none when every output is already complete) and closed at the end, unless `pool`, an existing
-    WorkerPool, is given: it is used and kept open. One pool for all: a worker costs seconds to start
-    (it imports every simulator family) and keeps the last envs it used open; and the next dataset's
-    first episodes start while the last ones of the one before still render.
+    (none when every output is already complete: then Ray is not even started) on a local Ray (or
+    the cluster at `address`) and closed at the end, unless `pool`, an existing WorkerPool, is given:
+    it is used and kept open. One pool for all: a worker costs seconds to start (it imports every
+    simulator family) and keeps the last envs it used open; and the next dataset's first episodes
+    start while the last ones of the one before still render. Every output directory is locked
+    first (a second run into one is refused before anything is touched).
     `on_done(plan, summary)` runs as each dataset is finished."""
-    from generators.scheduling import WorkerPool, run_episodes
+    from generators.scheduling import WorkerPool, ray_session, run_episodes
 
     owned = pool is None
     source = _RenderSource(progress, on_commit, on_done)
-    try:
-        for plan in plans:
-            source.add(plan, _open_output(plan))
-        if source.jobs_left():
-            if pool is None:
-                pool = WorkerPool(pool_size)
-            if on_pool is not None:
-                on_pool(pool)
-            source.room = len(pool) * BUFFERED_PER_WORKER
-            # One episode per call (an image episode is seconds of work); a second one queued on each
-            # worker, so that it starts while the driver writes the first one's frames.
-            run_episodes(pool, source, in_flight_per_worker=2, max_retries=MAX_DEATHS, batch_size=1)
-    except KeyboardInterrupt:
-        if owned and pool is not None:
-            pool.close(graceful=False)  # nobody waits for the episodes in flight
-            pool = None
-        raise
-    finally:
-        source.close()
-        if owned and pool is not None:
-            pool.close()
+    with contextlib.ExitStack() as session:
+        session.enter_context(lock_outputs([plan.out for plan in plans], "farm render"))
+        try:
+            for plan in plans:
+                source.add(plan, _open_output(plan))
+            if source.jobs_left():
+                if pool is None:
+                    session.enter_context(ray_session(address, pool_size))
+                    pool = WorkerPool(pool_size)
+                if on_pool is not None:
+                    on_pool(pool)
+                source.room = len(pool) * BUFFERED_PER_WORKER
+                # One episode per call (an image episode is seconds of work); a second one queued on each
+                # worker, so that it starts while the driver writes the first one's frames.
+                run_episodes(pool, source, in_flight_per_worker=2, max_retries=MAX_DEATHS, batch_size=1)
+        except KeyboardInterrupt:
+            if owned and pool is not None:
+                pool.close(graceful=False)  # nobody waits for the episodes in flight
+                pool = None
+            raise
+        finally:
+            source.close()
+            if owned and pool is not None:
+                pool.close()
     return [ds.summary for ds in source.datasets]
 
 
@@ -267,6 +274,11 @@ class _RenderSource:
             self.on_done(ds.plan, ds.summary)
 
     def close(self) -> None:
+        """Close the files in use; an output shard left unfinished (Ctrl-C, a full disk, an error) is
+        deleted: the output's manifest lists only complete shards, and a resumed run renders it again."""
+        if self._writing is not None:
+            self._writing[0].abandon()
+            self._writing = None
         if self._reading is not None:
             self._reading[1].close()
             self._reading = None
@@ -282,7 +294,7 @@ def _open_output(plan: RenderPlan) -> dict[str, Any]:
               "env_config": source["env_config"], "shards": [s["sha256"] for s in source["shards"]]}
     path = plan.out / MANIFEST
     if path.exists():
-        manifest = json.loads(path.read_text())
+        manifest = read_manifest(plan.out)
         if manifest.get("rendered_from") != origin or manifest.get("env_config") != plan.config:
             raise DatasetError(f"{plan.out}: holds a render of another dataset or with other settings; "
                                "use another --out or delete the directory")

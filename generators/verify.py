@@ -151,5 +151,13 @@ def episode_problems(group: h5py.Group, m: dict[str, Any]) -> list[str]:
 
 
 def verify_tree(root: str | Path) -> list[DatasetReport]:
-    """Reports for every dataset at or below `root`."""
-    return [verify_dataset(d) for d in find_datasets(root)]
+    """Reports for every dataset at or below `root`: one that cannot even be checked (a manifest
+    malformed in a way no check foresaw) is reported as failed, and the others are still checked."""
+    reports = []
+    for d in find_datasets(root):
+        try:
+            reports.append(verify_dataset(d))
+        except (ValueError, KeyError, TypeError, AttributeError, OSError) as exc:
+            problem = f"{d / MANIFEST}: cannot be checked ({type(exc).__name__}: {exc}); {REGENERATE}"
+            reports.append(DatasetReport(d, problems=[problem]))
+    return reports

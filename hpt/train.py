@@ -19,6 +19,7 @@ import torch
 from tqdm import tqdm
 
 from generators.dataset import read_manifest
+from generators.output_lock import OutputLock
 from hpt.augment import augment_batch, check_augment, default_augment
 from hpt.checkpoint import (CONFIG, check_checkpoint, load_checkpoint, load_train_state, pick_device,
                             save_checkpoint)
@@ -210,6 +211,11 @@ def save(policy: Policy, cfg: TrainConfig, opt, sched, step: int, history: list[
 
 def train(cfg: TrainConfig) -> dict[str, Any]:
     """Run training; returns a summary (first/last train loss, last validation losses, samples/s)."""
+    with OutputLock(cfg.out, "farm train"):  # first: a second run into --out is refused before any work
+        return _train(cfg)
+
+
+def _train(cfg: TrainConfig) -> dict[str, Any]:
     check_inputs(cfg)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)

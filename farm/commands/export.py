@@ -22,6 +22,7 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     from generators.export_lerobot import export_lerobot
     from generators.export_zarr import export_hpt_zarr
+    from generators.output_lock import lock_outputs
     from generators.verify import find_datasets, verify_dataset
 
     exporter = {"lerobot": export_lerobot, "hpt-zarr": export_hpt_zarr}[args.format]
@@ -31,9 +32,13 @@ def run(args) -> int:
         if problems:
             raise ValueError(f"{d} fails `farm verify`: {problems[0]}")
     single = len(datasets) == 1 and datasets[0] == args.directory
-    for d in datasets:
-        target = args.out if single else args.out / d.name
-        exporter(d, target)
-        print(f"{d} -> {target}", file=sys.stderr)
+    targets = [args.out if single else args.out / d.name for d in datasets]
+    for d, target in zip(datasets, targets):
+        if target.resolve() == d.resolve():
+            raise ValueError(f"--out {args.out} is the dataset {d} itself; export into a new directory")
+    with lock_outputs(targets, "farm export"):  # every target, before anything is written to any
+        for d, target in zip(datasets, targets):
+            exporter(d, target)
+            print(f"{d} -> {target}", file=sys.stderr)
     print(f"exported {len(datasets)} dataset(s) as {args.format} into {args.out}")
     return 0

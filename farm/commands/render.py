@@ -26,7 +26,6 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from generators.render import plan_render, render_datasets
-    from generators.scheduling import ray_session
     from generators.verify import find_datasets, verify_dataset
 
     if args.workers < 1:
@@ -44,8 +43,7 @@ def run(args) -> int:
         print(f"{plan.source.env_id}: {summary.episodes} episode(s) rendered, {cams} at "
               f"{plan.config['image_size']} px -> {plan.out}{kept}", file=sys.stderr)
 
-    with ray_session(args.address, args.workers):
-        render_datasets(plans, args.workers, on_done=done)
+    render_datasets(plans, args.workers, on_done=done, address=args.address)
     bad = [r for r in (verify_dataset(p.out, args.allow_incomplete) for p in plans) if not r.ok]
     for r in bad:
         print(f"FAIL  {r.directory}: {r.problems[0]}", file=sys.stderr)
