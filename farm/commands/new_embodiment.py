@@ -74,9 +74,12 @@ def run(args) -> int:
     env_id = f"{args.sim}/{args.robot}/reach"
     print(f"wrote {env_path}: registers {env_id}")
     print(f"wrote {expert_path}: its scripted expert (covers {args.sim}/{args.robot}/*)")
+    if args.out:  # outside envs/ the registry imports them only when named
+        print(f"import them: export PYTHONPATH={Path(args.out).resolve()} "
+              f"FARM_ENV_MODULES={env_path.stem},{expert_path.stem}")
     print(f"next: edit the TODOs; `farm envs '{args.sim}/*'` lists it, `.venv/bin/python -m pytest -q "
-          f"{COVERING_TEST} -k {args.sim}/{args.robot}/` runs envs.check and the expert on its envs, and "
-          f"`{_write_docs()}` adds it to the docs")
+          f"{COVERING_TEST} -k {args.sim}/{args.robot}/` runs envs.check and the expert on its envs"
+          + ("" if args.out else f", and `{_write_docs()}` adds it to the docs"))
     return 0
 
 
