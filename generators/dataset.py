@@ -1,7 +1,7 @@
 """The on-disk dataset: one directory per env id, robomimic-style HDF5 shards, a manifest.
 
     <out>/<sim>__<robot>__<task>/
-      manifest.json     env, config, generator, git SHA, seeds, shards {file, episodes, sha256}, counts
+      manifest.json     env, config, generator, git SHA + dirty flag, seeds, shards {file, episodes, sha256}, counts
       stats.json        per-dim min/max/mean/std/q01/q99 of state and action (normalisation source)
       shard-00000.hdf5  data.attrs{total, env_args}; data/demo_<k>{obs/state, obs/<cam>_image,
                         actions, rewards, dones, states}, attrs{num_samples, seed, success}
@@ -87,6 +87,17 @@ def git_sha() -> str:
         return out.stdout.strip() or "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+
+
+def git_dirty() -> bool | None:
+    """Whether the project's working tree has uncommitted changes (untracked files too): then git_sha
+    alone does not say which code wrote the data. None where git cannot tell."""
+    try:
+        out = subprocess.run(["git", "status", "--porcelain"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return bool(out.stdout.strip()) if out.returncode == 0 else None
 
 
 def utc_now() -> str:
@@ -609,6 +620,7 @@ class DatasetWriter:
                 "embodiment": embodiment,
                 "instruction": instruction,
                 "git_sha": git_sha(),
+                "git_dirty": git_dirty(),
                 "shards": [],
                 "counts": {"attempted": 0, "kept": 0, "failed": 0},
                 "next_attempt": 0,
