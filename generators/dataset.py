@@ -1,7 +1,7 @@
 """The on-disk dataset: one directory per env id, robomimic-style HDF5 shards, a manifest.
 
     <out>/<sim>__<robot>__<task>/
-      manifest.json     env, config, generator, git SHA + dirty flag, seeds, shards {file, episodes, sha256}, counts
+      manifest.json     env, config, generator, git SHA/dirty, seeds, shards {file, episodes, sha256}, counts
       stats.json        per-dim min/max/mean/std/q01/q99 of state and action (normalisation source)
       shard-00000.hdf5  data.attrs{total, env_args}; data/demo_<k>{obs/state, obs/<cam>_image,
                         actions, rewards, dones, states}, attrs{num_samples, seed, success}
