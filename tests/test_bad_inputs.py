@@ -250,3 +250,29 @@ def test_verify_of_a_parent_reports_a_corrupt_manifest_and_checks_every_other_da
     assert f"FAIL  {c.parent / 'bytes'}\n      {c.parent / 'bytes' / 'manifest.json'}: not text" in out
     assert f"FAIL  {c.parent / 'list'}\n      {c.parent / 'list' / 'manifest.json'}: holds a JSON list" in out
     assert f"ok    {c.parent / 'a-good-copy'}  2 episodes" in out and f"ok    {c.data}  2 episodes" in out
+
+
+OTHER_COMMANDS_WITH_OUT = {  # their arguments but --out; the tables above cover the others
+    "preview": [ENV],
+    "new-embodiment": ["mylab", "arm3"],
+    "study": ["transfer", "--recipe", "recipes/transfer.yaml"],
+}
+TABLES = {"generate": GENERATE, "render": RENDER, "export": EXPORT, "train": TRAIN, "replay": REPLAY, "eval": EVAL}
+
+
+def _commands_with_out() -> list[str]:
+    from farm.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction")
+    return sorted(name for name, p in sub.choices.items() if any("--out" in a.option_strings for a in p._actions))
+
+
+def test_every_command_with_out_has_its_out_is_a_file_case():
+    covered = {name for name, table in TABLES.items() if "out-is-a-file" in table} | set(OTHER_COMMANDS_WITH_OUT)
+    assert set(_commands_with_out()) <= covered
+
+
+@pytest.mark.parametrize("command", OTHER_COMMANDS_WITH_OUT)
+def test_out_is_a_file(command, c, capsys):
+    _refused([command, *OTHER_COMMANDS_WITH_OUT[command], "--out", c.file], f"--out {c.file} is a file", capsys)
+    assert c.file.read_text() == "not a directory\n"
