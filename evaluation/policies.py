@@ -32,6 +32,9 @@ class PolicyRef:
     embodiments: dict[str, dict[str, Any]] = field(default_factory=dict, compare=False, hash=False)
     sha256: str | None = None
     execution: str | None = None  # a checkpoint's chunk execution (hpt.config.Execution label)
+    # The checkpoint resizes frames of any size itself (official models: cv2 to 224 px, as the
+    # official code does after rendering at 128), so the env renders at --image-size.
+    resizes_images: bool = False
 
     @property
     def runs_in_worker(self) -> bool:
@@ -44,9 +47,10 @@ class PolicyRef:
         return {"kind": self.kind}
 
     def image_config(self, domain: str) -> tuple[list[str], int | None]:
-        """Cameras and image size the checkpoint was trained with on `domain` ([] and None: state only)."""
+        """Cameras and the image size the env renders for the checkpoint on `domain` ([] and None: state
+        only; None too when the checkpoint resizes frames itself)."""
         emb = self.embodiments.get(domain, {})
-        return list(emb.get("cameras") or []), emb.get("image_size")
+        return list(emb.get("cameras") or []), None if self.resizes_images else emb.get("image_size")
 
 
 def parse_policy(text: str, execution: str | None = None) -> PolicyRef:
@@ -85,7 +89,8 @@ def load_checkpoint_ref(path: Path, execution: str | None = None) -> PolicyRef:
     if name in (EXPERT, RANDOM):
         raise ValueError(f"checkpoint directory {str(path)!r} is named like a built-in policy; rename it")
     return PolicyRef(name=name, kind=CHECKPOINT, path=str(path.resolve()), embodiments=embodiments,
-                     sha256=checkpoint_digest(path), execution=policy.execution.label)
+                     sha256=checkpoint_digest(path), execution=policy.execution.label,
+                     resizes_images=policy.config.resize_images)
 
 
 def checkpoint_digest(path: Path) -> str:

@@ -10,7 +10,7 @@ import torch
 
 import envs
 import envs._template.template  # noqa: F401 (registers the template env)
-from evaluation import EvalConfig, evaluate
+from evaluation import EvalConfig, build_plan, evaluate
 from evaluation.policies import checkpoint_files, parse_policy
 from evaluation.policy_server import PolicyServer
 from evaluation.records import OK
@@ -91,3 +91,18 @@ def test_a_mode_that_does_not_fit_is_refused_before_any_rollout(checkpoint, tmp_
     assert code == 2 and len(err.strip().splitlines()) == 1
     assert re.search(message, err), err
     assert not (tmp_path / "x" / "records.jsonl").exists()
+
+
+def test_a_checkpoint_that_resizes_frames_gets_them_at_the_run_image_size(ray_local, tmp_path):
+    """As official models do (render at 128, cv2 to 224 before ResNet18): the env renders at --image-size."""
+    emb = envs.spec(ENV).embodiment
+    config = ModelConfig(num_blocks=1, action_horizon=2, observation_horizon=1, resize_images=True,
+                         embodiments={emb.domain: EmbodimentConfig(emb.state_dim, emb.action_dim, ["top"], 64)})
+    ckpt = tmp_path / "resizing"
+    Policy(config, pretrained_encoder=False).save(ckpt)
+    cfg = EvalConfig(policies=[str(ckpt)], envs=[ENV], out=str(tmp_path / "run"), episodes=1, workers=1,
+                     max_steps=3, image_size=32, env_modules=["envs._template.template"])
+    plan = build_plan(cfg)
+    assert {t.env_config["image_size"] for t in plan.tasks} == {32}
+    (record,) = evaluate(cfg).records  # 32 px frames, resized to the checkpoint's 64 px by the policy
+    assert record.status == OK and record.length == 3, record.error
