@@ -187,6 +187,7 @@ def read_json_file(path: Path, what: str, fix: str) -> dict[str, Any]:
 # (the close is retried when they are freed, and h5py crashed the process doing so). A reservation
 # that fails is the "disk full" error, raised before any byte of the episode is written.
 RESERVE_BYTES = 256 * 2**10  # headroom for the metadata HDF5 writes when a shard is closed
+RESERVE_AHEAD_BYTES = 2**20  # reserved at a time when the disk has room (see _Reservation.reserve)
 EPISODE_OVERHEAD_BYTES = 16 * 2**10  # object headers and index nodes of one demo group (~10 objects)
 NO_SPACE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)  # disk full, quota, file size limit
 
@@ -325,15 +326,21 @@ class _Reservation:
             need = end - os.fstat(self._fd).st_size
             check_free_space(self.path.parent, need, f"the next episode of {self.path.name}")
             return
-        try:
-            os.posix_fallocate(self._fd, self.end, end - self.end)
-        except OSError as exc:
-            error = no_space_error(self.path, exc)
-            if error is not None:
-                raise error from None
-            self._fallocate = False  # this file system cannot reserve space: check what is free instead
-            return self.reserve(end)
-        self.end = end
+        # A step ahead when there is room, so that most episodes of a fast env need no system call;
+        # exactly what this episode needs when there is not (the disk is full when that fails).
+        for target in dict.fromkeys((max(end, self.end + RESERVE_AHEAD_BYTES), end)):
+            try:
+                os.posix_fallocate(self._fd, self.end, target - self.end)
+            except OSError as exc:
+                error = no_space_error(self.path, exc)
+                if error is None:
+                    self._fallocate = False  # this file system cannot reserve space: check what is free
+                    return self.reserve(end)
+                if target == end:
+                    raise error from None
+                continue
+            self.end = target
+            return
 
     def release(self, trim: bool = True) -> None:
         if self._fd is None:

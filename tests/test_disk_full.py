@@ -51,10 +51,10 @@ def _episode(seed, steps=20, size=32):
                    images={"cam": rng.integers(0, 255, (steps, size, size, 3), np.uint8)})
 
 
-def _writer(directory, target=30):
+def _writer(directory, target=30, episodes_per_shard=4):
     return DatasetWriter(directory, env_id="toy/bot/t", env_config={"image_size": 32}, embodiment={"name": "toy/bot"},
                          instruction="x", cameras=["cam"], generator={"name": "test"}, base_seed=0,
-                         target_episodes=target, max_attempts=target, episodes_per_shard=4)
+                         target_episodes=target, max_attempts=target, episodes_per_shard=episodes_per_shard)
 
 
 def _write_all(writer):
@@ -105,25 +105,23 @@ def test_a_full_tmpfs_stops_the_writer_cleanly_and_resume_completes(small_disk, 
 
 
 def test_a_simulated_write_failure_gives_the_same_clean_stop(tmp_path, monkeypatch):
-    calls = []
     reserve = os.posix_fallocate
 
-    def fail_after_ten(fd, offset, length):
-        calls.append(length)
-        if len(calls) > 10:  # the disk is full from the 11th reservation on
+    def a_disk_of_1500_kib(fd, offset, length):  # each shard file may grow to 1500 KiB
+        if offset + length > 1500 * 2**10:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         reserve(fd, offset, length)
 
-    monkeypatch.setattr(dataset.os, "posix_fallocate", fail_after_ten)
+    monkeypatch.setattr(dataset.os, "posix_fallocate", a_disk_of_1500_kib)
     out = tmp_path / "ds"
-    writer = _writer(out)
+    writer = _writer(out, episodes_per_shard=25)  # 25 episodes of 60 KiB do not fit
     with pytest.raises(DiskFullError, match=f"^no space left on {out} .No space left on device writing shard-0000"):
         _write_all(writer)
     writer.flush()  # what `farm generate` does on any error: keep what was written
-    assert 0 < _committed_shards_intact(out)["counts"]["kept"] < 30
+    assert 0 < _committed_shards_intact(out)["counts"]["kept"] < 25
     monkeypatch.undo()
-    _write_all(_writer(out))
-    _write_all(_writer(tmp_path / "reference"))
+    _write_all(_writer(out, episodes_per_shard=25))
+    _write_all(_writer(tmp_path / "reference", episodes_per_shard=25))
     assert _arrays(out) == _arrays(tmp_path / "reference")
 
 
