@@ -47,8 +47,9 @@ def _plural(n: int, word: str, plural: str = "") -> str:
 
 def counts_line(specs: list[EnvSpec]) -> str:
     """`N environments, M embodiments, K robot models[, F families]`."""
-    line = (f"{_plural(len(specs), 'environment')}, {_plural(len({s.embodiment.name for s in specs}), 'embodiment')}, "
-            f"{_plural(len({s.embodiment.robot_model for s in specs}), 'robot model')}")
+    embodiments, models = {s.embodiment.name for s in specs}, {s.embodiment.robot_model for s in specs}
+    line = (f"{_plural(len(specs), 'environment')}, {_plural(len(embodiments), 'embodiment')}, "
+            f"{_plural(len(models), 'robot model')}")
     sims = {s.sim for s in specs}
     return line + (f", {_plural(len(sims), 'family', 'families')}" if len(sims) > 1 else "")
 

@@ -16,7 +16,8 @@ from typing import Any
 NAMESPACE = "farm"
 _GYM_NAME_RE = re.compile(r"^[\w:.-]+$")  # the characters Gymnasium 1.x accepts in a name
 _TASK_VERSION_RE = re.compile(r"^(?P<base>.+)-v(?P<version>[1-9][0-9]*)$")
-_GYM_ID_RE = re.compile(rf"^{NAMESPACE}/(?P<sim>[^-/]+)-(?P<robot>[^-/]+)-(?P<task>[^/]+)-v(?P<version>[0-9]+)$")
+_GYM_ID_RE = re.compile(rf"^{NAMESPACE}/(?P<sim>[^-/]+)-(?P<robot>[^-/]+)-(?P<task>[^/]+)"
+                        r"-v(?P<version>[0-9]+)$")
 
 
 def gym_id(env_id: str) -> str:
@@ -66,8 +67,9 @@ def register_gymnasium(env_id: str) -> str:
     gid = gym_id(env_id)
     existing = gymnasium.registry.get(gid)
     if existing is not None:
-        if existing.kwargs.get("env_id") != env_id:
-            raise ValueError(f"Gymnasium id {gid!r} of {env_id!r} is taken by {existing.kwargs.get('env_id')!r}")
+        taken_by = existing.kwargs.get("env_id")
+        if taken_by != env_id:
+            raise ValueError(f"Gymnasium id {gid!r} of {env_id!r} is taken by {taken_by!r}")
         del gymnasium.registry[gid]  # the same env registered again: replace it without Gymnasium's warning
     gymnasium.register(gid, entry_point=make_from_gymnasium, kwargs={"env_id": env_id})
     return gid

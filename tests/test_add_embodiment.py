@@ -30,7 +30,8 @@ SELECT = "xarm6 or every_arm or five_families or docs or counts or stale or has_
 EXPECTED_PASSES = ["test_every_arm_registers_both_tasks", "test_expert_succeeds_on_two_seeds[xarm6]",
                    "test_ik_reaches_poses_across_the_workspace[xarm6]",
                    "test_env_passes_check[pybullet/xarm6/place-cube]",
-                   "test_spec_is_well_formed[pybullet/xarm6/pick-cube]", "test_docs_env_tables_match_the_registry",
+                   "test_spec_is_well_formed[pybullet/xarm6/pick-cube]",
+                   "test_docs_env_tables_match_the_registry",
                    "test_every_registered_env_has_one_gymnasium_id_that_maps_back"]
 
 
@@ -39,7 +40,7 @@ def _assert_tests_pass(repo: Path, **env: str) -> None:
     assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
     passed = passed_tests(result)
     for name in EXPECTED_PASSES:
-        assert any(p.endswith("::" + name) for p in passed), f"{name} did not run and pass:\n{result.stdout[-3000:]}"
+        assert any(p.endswith("::" + name) for p in passed), f"{name} did not pass:\n{result.stdout[-3000:]}"
 
 
 def _copy_with_envs_importing_from_it(tmp_path) -> Path:

@@ -9,8 +9,10 @@ from envs import catalog
 
 def test_docs_env_tables_match_the_registry():
     stale = catalog.stale_docs()
-    assert not stale, f"{', '.join(map(str, stale))} out of date with the registry; run `{catalog.WRITE_COMMAND}`"
-    result = subprocess.run([sys.executable, "-m", "farm", "envs", "--check-docs"], capture_output=True, text=True)
+    assert not stale, f"{', '.join(map(str, stale))} out of date with the registry; run " \
+                      f"`{catalog.WRITE_COMMAND}`"
+    result = subprocess.run([sys.executable, "-m", "farm", "envs", "--check-docs"], capture_output=True,
+                            text=True)
     assert result.returncode == 0, result.stderr
 
 

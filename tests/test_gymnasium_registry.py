@@ -11,6 +11,7 @@ from gymnasium.envs.registration import get_env_id, parse_env_id
 from gymnasium.utils.env_checker import check_env
 
 import envs
+from envs._template.template import PLANAR2, TASKS, Planar2Env  # registered before any clean_registry
 
 SPECS = envs.all_specs()
 # Each family's cheapest env to check (fewest cameras, smallest state; rendering and creation dominate).
@@ -51,8 +52,6 @@ def test_the_mapping_is_reversible_for_awkward_names(env_id, expected):
 
 
 def test_names_gymnasium_cannot_take_are_refused_at_registration(clean_registry):
-    from envs._template.template import PLANAR2, TASKS, Planar2Env
-
     with pytest.raises(ValueError, match=r"robot name 'arm\.3' cannot be part of a Gymnasium id"):
         envs.register(dataclasses.replace(PLANAR2, robot="arm.3"), TASKS)(Planar2Env)
     with pytest.raises(ValueError, match="task name 'reach far'"):
@@ -62,8 +61,6 @@ def test_names_gymnasium_cannot_take_are_refused_at_registration(clean_registry)
 
 
 def test_an_env_registered_later_is_made_by_gymnasium_with_overrides(clean_registry):
-    from envs._template.template import PLANAR2, TASKS, Planar2Env
-
     envs.register(dataclasses.replace(PLANAR2, robot="arm-3"), TASKS)(Planar2Env)
     env = gymnasium.make("farm/template-arm.3-reach-v0", image_size=16)
     obs, info = env.reset(seed=3)

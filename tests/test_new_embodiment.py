@@ -40,7 +40,7 @@ def test_the_next_hint_runs_a_test_that_covers_the_new_family(tmp_path):
     repo = copy_repo(tmp_path / "repo")
     made = run_in(repo, "-m", "farm", "new-embodiment", "mylab", "arm-3")
     assert made.returncode == 0, made.stderr
-    assert (repo / "envs" / "mylab_arm_3.py").is_file() and (repo / "generators/experts/mylab_arm_3.py").is_file()
+    assert (repo / "envs/mylab_arm_3.py").is_file() and (repo / "generators/experts/mylab_arm_3.py").is_file()
     hint = next(line for line in made.stdout.splitlines() if line.startswith("next:"))
     command = shlex.split(hint.split("`.venv/bin/python ")[1].split("`")[0])
     result = run_in(repo, *command, "-vv")  # the hint says -q
@@ -50,5 +50,6 @@ def test_the_next_hint_runs_a_test_that_covers_the_new_family(tmp_path):
         assert any(p.endswith(f"{name}[mylab/arm-3/reach]") for p in passed), result.stdout[-3000:]
     # The same test fails once the new expert no longer reaches its target.
     expert = repo / "generators/experts/mylab_arm_3.py"
-    expert.write_text(expert.read_text().replace("torque = KP * (self._goal - q) - KD * qd", "torque = 0 * qd"))
+    source = expert.read_text().replace("torque = KP * (self._goal - q) - KD * qd", "torque = 0 * qd")
+    expert.write_text(source)
     assert run_in(repo, *command).returncode == 1

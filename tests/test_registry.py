@@ -122,4 +122,4 @@ def test_farm_envs_json_lists_every_env():
     assert all(r["description"] for r in rows), "every shipped embodiment describes its robot"
     table = subprocess.run([sys.executable, "-m", "farm", "envs", rows[0]["id"]], capture_output=True, text=True,
                            check=True).stdout
-    assert rows[0]["robot_model"] in table and rows[0]["description"] in table and rows[0]["gymnasium_id"] in table
+    assert all(rows[0][key] in table for key in ("robot_model", "description", "gymnasium_id"))

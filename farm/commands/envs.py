@@ -33,8 +33,8 @@ def run(args) -> int:
         return 0
     header = ("id", "gymnasium id", "model", "state", "action", "kind", "cameras", "available", "description")
     table = [
-        (r["id"], r["gymnasium_id"], r["robot_model"], str(r["state_dim"]), str(r["action_dim"]), r["action_kind"],
-         ",".join(r["cameras"]), "yes" if r["available"] else "no", r["description"])
+        (r["id"], r["gymnasium_id"], r["robot_model"], str(r["state_dim"]), str(r["action_dim"]),
+         r["action_kind"], ",".join(r["cameras"]), "yes" if r["available"] else "no", r["description"])
         for r in rows
     ]
     widths = [max(len(h), *(len(t[i]) for t in table)) if table else len(h) for i, h in enumerate(header)]

@@ -64,7 +64,8 @@ def run(args) -> int:
         env_path, expert_path = Path(args.out) / f"{module}.py", Path(args.out) / f"{module}_expert.py"
     else:
         env_path, expert_path = TEMPLATE.parents[1] / f"{module}.py", EXPERT_TEMPLATE.parent / f"{module}.py"
-    texts = {env_path: scaffold(args.sim, args.robot), expert_path: scaffold_expert(args.sim, args.robot, env_path.name)}
+    texts = {env_path: scaffold(args.sim, args.robot),
+             expert_path: scaffold_expert(args.sim, args.robot, env_path.name)}
     existing = [str(p) for p in texts if p.exists()]
     if existing and not args.force:
         raise FileExistsError(f"{', '.join(existing)} exists; pass --force to overwrite")
