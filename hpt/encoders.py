@@ -108,3 +108,37 @@ class SmallCNN(Encoder):
 
     def feature_map(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
+
+
+@register_encoder("keypoints")
+class SpatialSoftmaxCNN(Encoder):
+    """Convolutions at 1/4 resolution, then a spatial softmax (Levine et al. 2016, robomimic's image
+    BC): each of 32 keypoint maps becomes its expected (x, y) in [-1, 1]. One token per image with the
+    64 coordinates, so where an object is reaches the policy directly rather than through pooling."""
+
+    name, frozen = "keypoints", False
+    num_keypoints = 32
+    feature_dim = 2 * num_keypoints
+
+    def __init__(self, width: int = 32, **_ignored):
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Conv2d(3, width, 3, 2, 1), nn.GroupNorm(8, width), nn.SiLU(),
+            nn.Conv2d(width, width, 3, 1, 1), nn.GroupNorm(8, width), nn.SiLU(),
+            nn.Conv2d(width, 2 * width, 3, 2, 1), nn.GroupNorm(8, 2 * width), nn.SiLU(),
+            nn.Conv2d(2 * width, 2 * width, 3, 1, 1), nn.GroupNorm(8, 2 * width), nn.SiLU(),
+            nn.Conv2d(2 * width, self.num_keypoints, 1),
+        )
+
+    def feature_map(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        fmap = self.feature_map(self.preprocess(images))  # (N, K, h, w)
+        n, k, h, w = fmap.shape
+        attention = fmap.flatten(2).softmax(-1).view(n, k, h, w)
+        ys = torch.linspace(-1, 1, h, device=fmap.device, dtype=fmap.dtype)
+        xs = torch.linspace(-1, 1, w, device=fmap.device, dtype=fmap.dtype)
+        x = (attention.sum(2) * xs).sum(-1)  # (N, K)
+        y = (attention.sum(3) * ys).sum(-1)
+        return torch.stack([x, y], -1).reshape(n, 1, 2 * k)
