@@ -15,7 +15,9 @@ from typing import Any
 import numpy as np
 
 EXPERT, RANDOM, CHECKPOINT = "expert", "random", "checkpoint"
-CHECKPOINT_SKIP = {"train_state.pt"}  # optimizer state: not needed to act, often the largest file
+# Not part of what a checkpoint acts with: optimizer state (often the largest file) and the lock a
+# running or killed `farm train` leaves in its --out.
+CHECKPOINT_SKIP = {"train_state.pt", ".lock"}
 
 
 class PolicyMismatch(ValueError):

@@ -108,3 +108,18 @@ def test_checkpoint_mismatches_fail_before_any_rollout(checkpoint, tmp_path, cle
                                              r"env template/planar2/reach-side has cameras \['side'\]"):
         plan("template/planar2/reach-side")
     assert not (Path(tmp_path) / "records.jsonl").exists()
+
+
+def test_a_lock_left_by_a_killed_train_does_not_change_the_checkpoint_identity(checkpoint, tmp_path):
+    import shutil
+
+    from evaluation.policies import checkpoint_digest
+    from generators.output_lock import LOCK_FILE
+
+    copy = tmp_path / "ckpt"
+    shutil.copytree(checkpoint, copy)
+    before = checkpoint_digest(copy)
+    (copy / LOCK_FILE).write_text("12345 farm train\n")  # what a SIGKILLed training leaves behind
+    assert checkpoint_digest(copy) == before
+    (copy / "normalizers.json").write_text((copy / "normalizers.json").read_text() + " ")
+    assert checkpoint_digest(copy) != before
