@@ -21,7 +21,7 @@ from tqdm import tqdm
 from generators.dataset import read_manifest
 from generators.output_lock import OutputLock
 from hpt.augment import augment_batch, check_augment, default_augment
-from hpt.checkpoint import (CONFIG, check_checkpoint, load_checkpoint, load_train_state, pick_device,
+from hpt.checkpoint import (CONFIG, TRAIN_STATE, check_checkpoint, load_checkpoint, load_train_state, pick_device,
                             save_checkpoint)
 from hpt.config import HEADS, ModelConfig
 from hpt.data import (DomainData, Mixture, check_same_embodiment, fit_normalizers, load_domain_data, open_dataset,
@@ -92,6 +92,9 @@ def check_inputs(cfg: TrainConfig) -> None:
         raise ValueError("--resume continues --out's own checkpoint; drop --init")
     if cfg.resume and (out / CONFIG).is_file():
         check_checkpoint(out)
+        if not (out / TRAIN_STATE).is_file():  # without it, training would restart at step 0 over the weights
+            raise ValueError(f"--resume: {out} holds a checkpoint but no {TRAIN_STATE} to continue from; train into "
+                             f"a new --out with --init {out} to start from its weights")
     if cfg.init:
         check_init(cfg.init)
         if cfg.no_trunk:

@@ -127,6 +127,20 @@ def test_bad_input_fails_before_training_with_the_fix(data, tmp_path, capsys, ar
     assert not (tmp_path / "o").exists()
 
 
+def test_resume_without_a_train_state_is_refused_instead_of_restarting(pretrained, data, tmp_path, capsys):
+    import shutil
+
+    out = tmp_path / "weights-only"
+    shutil.copytree(pretrained, out)
+    (out / "train_state.pt").unlink()
+    weights = (out / "model.safetensors").read_bytes()
+    assert farm(["train", "--data", data["arm"], "--data", data["leg"], "--out", str(out), "--steps", "8",
+                 "--encoder", "cnn", "--resume", *TINY]) == 2
+    err = capsys.readouterr().err
+    assert "train_state.pt" in err and f"--init {out}" in err
+    assert (out / "model.safetensors").read_bytes() == weights  # nothing overwritten
+
+
 def test_existing_checkpoint_needs_resume(pretrained, data, capsys):
     assert farm(["train", "--data", data["arm"], "--out", str(pretrained), "--steps", "1", *TINY]) == 2
     assert "--resume" in capsys.readouterr().err
