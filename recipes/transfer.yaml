@@ -85,7 +85,7 @@ heldout:
   embodiment: pybullet/ur5
   tasks: [pick-cube, place-cube]
   episodes: 50
-  steps: 1500
+  steps: 1000
 evaluation:
   episodes: 50
 quick:

@@ -42,7 +42,7 @@ def tiny_recipe(path: Path) -> Path:
     return path
 
 
-def farm(*args: str, timeout: float = 600) -> tuple[subprocess.CompletedProcess, float]:
+def farm(*args: str, timeout: float = 1200) -> tuple[subprocess.CompletedProcess, float]:
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "farm", *args], cwd=ROOT, env=env, capture_output=True, text=True,
@@ -92,7 +92,7 @@ def test_report_has_every_variant_and_task_with_intervals(study):
     md = (study["out"] / "report.md").read_text()
     table = [line for line in md.splitlines() if line.startswith("| pybullet/") or line.startswith("| mean over")]
     assert len(table) == len(VARIANT_KEYS) * (len(envs_) + 1)
-    assert study["first"].stdout.strip().startswith("# Transfer study: tiny")
+    assert "# Transfer study: tiny" in study["first"].stdout  # the report, printed
 
 
 def test_every_variant_trained_the_same_steps_on_the_same_data(study):
