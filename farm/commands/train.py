@@ -27,7 +27,7 @@ def add_arguments(parser) -> None:
     p.add_argument("--freeze-trunk", action="store_true", help="train only stems and heads (needs --init)")
     p.add_argument("--no-trunk", action="store_true", help="baseline: stem -> head, no trunk")
     p.add_argument("--head", default="mlp", choices=list(HEADS))
-    p.add_argument("--encoder", default="resnet18", help="vision encoder: resnet18 (frozen, ImageNet), cnn, none")
+    p.add_argument("--encoder", default="resnet18", help="vision encoder: resnet18 (frozen, ImageNet), cnn, keypoints (spatial softmax), none")
     p.add_argument("--encoder-weights", metavar="FILE", help="resnet18-f37072fd.pth when not in the torch hub cache")
     p.add_argument("--pooling", default="mean", choices=["mean", "action_token"])
     p.add_argument("--obs-horizon", type=int, default=2, help="observation history T")
