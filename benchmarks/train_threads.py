@@ -54,8 +54,10 @@ def measure(data: str, steps: int, busy: int) -> dict:
             spinners = [subprocess.Popen([sys.executable, "-c", SPIN]) for _ in range(busy if condition == "busy" else 0)]
             try:
                 time.sleep(2 if spinners else 0)
-                row = {kind: train_rate(code, data, steps, Path(tmp), f"{condition}-{kind}")
-                       for kind, code in (("old", OLD), ("new", NEW))}
+                row = {}
+                for kind, code in (("old", OLD), ("new", NEW)):
+                    row[kind] = train_rate(code, data, steps, Path(tmp), f"{condition}-{kind}")
+                    print(json.dumps({condition: {kind: row[kind]}}), file=sys.stderr, flush=True)
             finally:
                 for p in spinners:
                     p.kill()
