@@ -42,7 +42,8 @@ workers: 2
 image_size: 64
 train:
   model: small
-  encoder: cnn
+  encoder: keypoints     # spatial-softmax keypoints: the cnn encoder's policies ignored where the cube was
+                        # (docs/train.md, chosen on validation seeds of pick-cube)
   batch_size: 32
   lr: 0.0003
   threads: 1            # torch's intra-op threads spin on a busy 2-core machine; one degrades gracefully
