@@ -84,7 +84,7 @@ def plan_envs(patterns: list[str], settings: GenerationSettings, where: str = "-
 def load_recipe(path: str | Path, overrides: dict[str, Any] | None = None) -> list[EnvPlan]:
     """Plans for every entry of the recipe at `path`; `overrides` (explicit flags) beat its values."""
     path = Path(path)
-    raw = _read_yaml(path)
+    raw = read_yaml_mapping(path)
     unknown = sorted(set(raw) - RECIPE_KEYS)
     if unknown:
         raise RecipeError(f"{path}: unknown key(s) {unknown}; known: {sorted(RECIPE_KEYS)}")
@@ -110,17 +110,23 @@ def load_recipe(path: str | Path, overrides: dict[str, Any] | None = None) -> li
     return plans
 
 
-def _read_yaml(path: Path) -> dict[str, Any]:
+def read_yaml_mapping(path: Path, kind: str = "recipe", shipped: str = "recipes/ has the shipped ones",
+                      shape: str = "a mapping with an `envs:` list",
+                      error: type[ValueError] = RecipeError) -> dict[str, Any]:
+    """The mapping a YAML recipe file holds, or an error naming the file: missing (FileNotFoundError), not
+    YAML or not a mapping (`error`). `kind`, `shipped` and `shape` word the messages for each recipe format."""
     import yaml
 
     if not path.exists():
-        raise FileNotFoundError(f"recipe {path} does not exist (recipes/ has the shipped ones)")
+        raise FileNotFoundError(f"{kind} {path} does not exist ({shipped})")
+    if not path.is_file():
+        raise error(f"{kind} {path} is a directory, not a YAML file ({shipped})")
     try:
         raw = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
-        raise RecipeError(f"{path}: not valid YAML: {exc}") from None
+        raise error(f"{path}: not valid YAML: {exc}") from None
     if not isinstance(raw, dict):
-        raise RecipeError(f"{path}: a recipe is a mapping with an `envs:` list, got {type(raw).__name__}")
+        raise error(f"{path}: a {kind} is {shape}, got {type(raw).__name__}")
     return raw
 
 

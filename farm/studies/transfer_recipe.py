@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from envs.seeds import EVALUATION_SEED_BASE, GENERATION_SEED_BASE
+from generators.recipe import read_yaml_mapping
 
 TOP_KEYS = {"name", "description", "workers", "image_size", "train", "pretrain", "heldout", "evaluation", "quick"}
 SECTION_KEYS = {
@@ -82,7 +83,8 @@ class TransferRecipe:
 def load_transfer_recipe(path: str | Path, quick: bool = False) -> TransferRecipe:
     """Read, scale down (quick) and validate the recipe at `path`; environments are checked too."""
     path = Path(path)
-    raw = _read_yaml(path)
+    raw = read_yaml_mapping(path, "study recipe", "recipes/transfer.yaml is the shipped one",
+                            "a mapping (see recipes/transfer.yaml)", StudyRecipeError)
     _check_keys(raw, TOP_KEYS, path, "")
     for section, keys in SECTION_KEYS.items():
         if not isinstance(raw.get(section), dict):
@@ -138,18 +140,6 @@ def _embodiment(env_id: str) -> str:
     return env_id.rsplit("/", 1)[0]
 
 
-def _read_yaml(path: Path) -> dict[str, Any]:
-    import yaml
-
-    if not path.is_file():
-        raise FileNotFoundError(f"study recipe {path} does not exist (recipes/transfer.yaml is the shipped one)")
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise StudyRecipeError(f"{path}: not valid YAML: {exc}") from None
-    if not isinstance(raw, dict):
-        raise StudyRecipeError(f"{path}: a study recipe is a mapping (see recipes/transfer.yaml), got {type(raw).__name__}")
-    return raw
 
 
 def _check_keys(mapping: dict[str, Any], known: set[str], path: Path, prefix: str) -> None:
