@@ -77,3 +77,19 @@ def reach_state_only(tmp_path_factory, write_template_dataset):
     """The same two episodes, state-only, one per shard."""
     return write_template_dataset(tmp_path_factory.mktemp("state") / "metaworld__sawyer__reach-v3", 2, 24, 1,
                                   "metaworld/sawyer/reach-v3", render_images=False)
+
+
+@pytest.fixture(scope="session")
+def untrained_template_checkpoint(tmp_path_factory):
+    """An untrained state-only HPT policy for the template arm (6 states, 2 torques), saved as `farm train` does."""
+    import torch
+
+    from hpt.config import EmbodimentConfig, ModelConfig
+    from hpt.policy import Policy
+
+    torch.manual_seed(0)
+    config = ModelConfig(size="small", num_blocks=1, encoder="none", action_horizon=4,
+                         embodiments={"template_planar2": EmbodimentConfig(6, 2)})
+    path = tmp_path_factory.mktemp("ckpt") / "untrained-hpt"
+    Policy(config).save(path)
+    return path

@@ -9,28 +9,19 @@ from pathlib import Path
 
 import psutil
 import pytest
-import torch
 
 import envs._template.template  # noqa: F401  (registers template/planar2/reach here)
 from evaluation import EvalConfig, evaluate, read_records
 from evaluation.records import OK, SERVER_ERROR
 from evaluation.report import build_report, render_markdown
-from hpt.config import EmbodimentConfig, ModelConfig
-from hpt.policy import Policy
 
 ENV = "template/planar2/reach"
 EPISODES = 8
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    """An untrained state-only HPT policy for the template arm (6 states, 2 torques), saved as `farm train` does."""
-    torch.manual_seed(0)
-    config = ModelConfig(size="small", num_blocks=1, encoder="none", action_horizon=4,
-                         embodiments={"template_planar2": EmbodimentConfig(6, 2)})
-    path = tmp_path_factory.mktemp("ckpt") / "untrained-hpt"
-    Policy(config).save(path)
-    return path
+def checkpoint(untrained_template_checkpoint):
+    return untrained_template_checkpoint
 
 
 def _policy_server_pids() -> list[int]:

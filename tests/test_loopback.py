@@ -10,11 +10,8 @@ from pathlib import Path
 
 import psutil
 import pytest
-import torch
 
 import envs._template.template  # noqa: F401  (registers template/planar2/reach here)
-from hpt.config import EmbodimentConfig, ModelConfig
-from hpt.policy import Policy
 
 ENV = "template/planar2/reach"
 
@@ -93,14 +90,8 @@ def test_a_local_ray_and_its_actors_listen_on_loopback_only(ray_local):
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    """An untrained state-only HPT policy for the template arm, saved as `farm train` does."""
-    torch.manual_seed(0)
-    config = ModelConfig(size="small", num_blocks=1, encoder="none", action_horizon=4,
-                         embodiments={"template_planar2": EmbodimentConfig(6, 2)})
-    path = tmp_path_factory.mktemp("ckpt") / "untrained-hpt"
-    Policy(config).save(path)
-    return path
+def checkpoint(untrained_template_checkpoint):
+    return untrained_template_checkpoint
 
 
 @pytest.mark.slow
