@@ -4,7 +4,7 @@ from __future__ import annotations
 import html
 import io
 
-from evaluation.report import Report, RateRow
+from evaluation.report_tables import RateRow, Report
 
 _STYLE = """body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px}
 table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:4px 8px;text-align:right}
@@ -87,7 +87,7 @@ def _errors_table(report: Report) -> str:
     return "\n".join(out) + "</table>" + note
 
 
-def render_html(report: Report, render_markdown=None) -> str:
+def render_html(report: Report) -> str:
     """One HTML page with no external resources (videos are relative links into the run directory)."""
     return "\n".join([
         "<!doctype html><html><head><meta charset='utf-8'><title>HPT Sim Farm evaluation</title>",
