@@ -3,7 +3,8 @@ overall means, paired comparisons on shared seeds; as Markdown, CSV and a self-c
 
     <out>/report.md    the table to paste into a paper (also printed by `farm report`)
     <out>/report.csv   one row per (policy, env), then per (policy, suite) and per policy overall
-    <out>/report.html  the same tables, a bar chart with error bars (inline SVG), links to the videos
+    <out>/report.html  suite summaries, a policy x env grid coloured by success, the same tables
+                       (sortable, grouped by suite), links to the videos (evaluation/report_html.py)
 """
 from __future__ import annotations
 
