@@ -2,15 +2,16 @@
 # System packages for headless simulation on CPU:
 #   - EGL/OSMesa for MuJoCo (Meta-World, robosuite, Gymnasium-Robotics) offscreen rendering;
 #   - the Vulkan loader plus a recent Mesa lavapipe (software Vulkan) for ManiSkill3/SAPIEN, which
-#     needs Vulkan even for state-only simulation and cannot use Debian 12's lavapipe (Mesa 22.3).
+#     needs Vulkan even for state-only simulation and cannot use Debian 12's lavapipe (Mesa 22.3);
+#   - chromium, the headless browser the tests render report.html in (tests/test_report.py).
 # The newer lavapipe is unpacked into .deps/mesa (no system-wide change); envs/maniskill.py points
 # VK_ICD_FILENAMES and LD_LIBRARY_PATH at it.
-# Idempotent: re-running skips what is there.
+# Idempotent: re-running skips what is there; an edit of this script (a new package) runs it again.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 deps="$root/.deps"
 stamp="$deps/system.stamp"
-[ -f "$stamp" ] && { echo "system packages: already installed ($stamp)"; exit 0; }
+[ "$stamp" -nt "$0" ] && { echo "system packages: already installed ($stamp)"; exit 0; }
 
 sudo=""
 [ "$(id -u)" -ne 0 ] && sudo="sudo"
@@ -18,7 +19,7 @@ sudo=""
 apt_pkgs=(libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libglx-mesa0 libosmesa6 libglu1-mesa
           libvulkan1 libllvm15 libxcb-randr0 libx11-xcb1 libxcb-dri3-0 libxcb-present0 libxcb-xfixes0
           libxcb-sync1 libxcb-shm0 libxshmfence1 libwayland-client0 libsensors5 libelf1 libexpat1
-          libzstd1 libx11-6 libxext6 libxrender1 libglib2.0-0 patchelf ffmpeg)
+          libzstd1 libx11-6 libxext6 libxrender1 libglib2.0-0 patchelf ffmpeg chromium)
 missing=()
 for p in "${apt_pkgs[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done
 if [ ${#missing[@]} -gt 0 ]; then
