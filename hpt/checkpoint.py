@@ -21,6 +21,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
 from hpt.config import ModelConfig
+from hpt.heads import head_class
 from hpt.normalizer import Normalizer
 
 FORMAT = "hpt-farm-policy"
@@ -117,13 +118,24 @@ def read_config(directory: str | os.PathLike) -> ModelConfig:
     data = _read_json(path, damaged(directory))
     if data.get("format") != FORMAT:
         raise ValueError(f"{path}: format {data.get('format')!r} is not {FORMAT!r}")
-    problem = _fields_problem(data.get("model"), ModelConfig, "model")
-    if problem:
-        raise ValueError(f"{path}: {problem}; {damaged(directory)}")
+    model = data.get("model")
     try:
-        return ModelConfig.from_json(data["model"])
+        if isinstance(model, dict):
+            model = ModelConfig.upgrade_json(model)  # flat head fields of older checkpoints: nested
+        problem = _fields_problem(model, ModelConfig, "model") or _head_problem(model)
+        if problem:
+            raise ValueError(f"{problem}; {damaged(directory)}")
+        return ModelConfig.from_json(model)
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
+
+
+def _head_problem(model: dict[str, Any]) -> str | None:
+    """The first setting of config.json's `model.head` with the wrong type for its head's Config."""
+    head = model.get("head")
+    if not isinstance(head, dict):
+        return None  # absent: the default head
+    return _fields_problem(head, head_class(head.get("kind")).Config, "model.head")
 
 
 def read_normalizers(directory: str | os.PathLike) -> dict[str, dict[str, Normalizer]]:

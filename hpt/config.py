@@ -4,6 +4,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
+from hpt.heads import HEADS, HeadConfig, head_class, head_config  # noqa: F401 (HEADS: the --head choices)
+from hpt.heads.registry import upgrade_flat_head
+
 # (embed_dim, num_blocks, num_heads), as published for hpt-small/base/large/xlarge/huge.
 TRUNK_SIZES: dict[str, tuple[int, int, int]] = {
     "small": (128, 16, 8),
@@ -12,7 +15,6 @@ TRUNK_SIZES: dict[str, tuple[int, int, int]] = {
     "xlarge": (768, 32, 16),
     "huge": (1024, 80, 16),
 }
-HEADS = ("mlp", "transformer", "diffusion")
 POOLINGS = ("mean", "action_token")
 MODALITIES = ("image", "state")  # the stems' token order in the trunk's sequence, by default
 
@@ -126,19 +128,14 @@ class ModelConfig:
     random_horizon_masking: bool = True
     normalize_state: bool = True
     normalizer_mode: str = "limits"
-    head: str = "mlp"
-    head_widths: list[int] = field(default_factory=lambda: [256, 128])
-    diffusion_train_steps: int = 100
-    diffusion_inference_steps: int = 10
+    # The action head and its own settings (hpt.heads); a head name means its default settings.
+    head: HeadConfig = field(default_factory=lambda: head_config("mlp"))
     encoder: str = "resnet18"  # see hpt.encoders.ENCODERS
     augment: str = "none"  # training-time image augmentation (hpt.augment.AUGMENTS); rollouts never augment
     embodiments: dict[str, EmbodimentConfig] = field(default_factory=dict)
     # Stem token order in the trunk's sequence: the official config.yaml's stem.modalities (images
     # first by default, as farm training does); "image" only with an encoder.
     modalities: list[str] | None = None
-    head_dropout: bool = True  # the MLP head's options, as the official policy_head.MLP's dropout/ln/tanh_end
-    head_ln: bool = True
-    head_tanh: bool = True
     # Frames of any size are resized to the embodiment's image_size with cv2's bilinear resize before
     # the encoder, as the official code does (normalize_image_numpy); False: the size must match.
     resize_images: bool = False
@@ -154,8 +151,7 @@ class ModelConfig:
         self.num_heads = self.num_heads or h
         if self.embed_dim % self.num_heads:
             raise ValueError(f"embed_dim {self.embed_dim} is not divisible by num_heads {self.num_heads}")
-        if self.head not in HEADS:
-            raise ValueError(f"unknown head {self.head!r}; choose one of {', '.join(HEADS)}")
+        self.head = head_config(self.head)
         if self.pooling not in POOLINGS:
             raise ValueError(f"unknown pooling {self.pooling!r}; choose one of {', '.join(POOLINGS)}")
         if self.observation_horizon < 1 or self.action_horizon < 1:
@@ -178,14 +174,35 @@ class ModelConfig:
     def uses_images(self) -> bool:
         return self.encoder != "none"
 
+    @property
+    def uses_action_tokens(self) -> bool:
+        """Whether H learned action tokens are appended to the trunk's sequence."""
+        return self.pooling == "action_token" or head_class(self.head.kind).consumes == "action_tokens"
+
+    def __getattr__(self, name: str) -> Any:
+        # The flat names (head_widths, ...) of the head's settings, as code written before heads had
+        # their own config reads them; read-only.
+        head = self.__dict__.get("head")
+        if isinstance(head, HeadConfig) and name in head_class(head.kind).legacy_fields:
+            return getattr(head, head_class(head.kind).legacy_fields[name])
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
+        d["head"] = self.head.to_json()
         d["embodiments"] = {k: v.to_json() for k, v in self.embodiments.items()}
         d["execution"] = self.execution.to_json()
         return d
 
     @classmethod
+    def upgrade_json(cls, d: dict[str, Any]) -> dict[str, Any]:
+        """A config.json `model` of any version in the current form: flat head fields (`"head": "mlp",
+        "head_widths": [...]`) become the nested head config."""
+        return upgrade_flat_head(d, {f.name for f in fields(cls)})
+
+    @classmethod
     def from_json(cls, d: dict[str, Any]) -> "ModelConfig":
+        d = cls.upgrade_json(d)
         known = {f.name for f in fields(cls)}
         unknown = set(d) - known
         if unknown:

@@ -41,7 +41,7 @@ class FastInference:
         self.functions.clear()
 
     def __call__(self, policy, domain: str, state: torch.Tensor, images: torch.Tensor | None):
-        if policy.config.head == "diffusion":
+        if policy.heads[domain].iterative:
             return None  # iterative sampling stays eager
         key = (domain, tuple(state.shape), None if images is None else (tuple(images.shape), images.dtype), str(state.device))
         if key in self.failed:

@@ -19,6 +19,7 @@ import yaml
 
 from hpt.checkpoint import torch_load_safely
 from hpt.config import EmbodimentConfig, Execution, ModelConfig, TRUNK_SIZES
+from hpt.heads.mlp import MLPHeadConfig
 from hpt.normalizer import Normalizer
 from hpt.trunk import Trunk
 
@@ -183,13 +184,13 @@ def _official_stem(stem: dict[str, Any], modalities: list[str]) -> tuple[list[in
 
 
 def _official_head(head: dict[str, Any]) -> dict[str, Any]:
-    """ModelConfig head fields from an official MLP head spec (policy_head.MLP's defaults where it is silent)."""
+    """The ModelConfig head of an official MLP head spec (policy_head.MLP's defaults where it is silent)."""
     target = str(head.get("_target_", "hpt.models.policy_head.MLP"))
     if not target.endswith("policy_head.MLP"):
         raise _unsupported("head._target_", target, "only the official MLP head (hpt.models.policy_head.MLP) loads")
-    return {"head": "mlp", "head_widths": [int(w) for w in head.get("widths", [512])],
-            "head_dropout": bool(head.get("dropout", False)), "head_ln": bool(head.get("ln", True)),
-            "head_tanh": bool(head.get("tanh_end", False))}
+    return {"head": MLPHeadConfig(widths=[int(w) for w in head.get("widths", [512])],
+                                  dropout=bool(head.get("dropout", False)), ln=bool(head.get("ln", True)),
+                                  tanh=bool(head.get("tanh_end", False)))}
 
 
 def official_model_config(cfg: dict[str, Any], state: dict[str, torch.Tensor], domain: str,

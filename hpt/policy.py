@@ -11,7 +11,7 @@ from torch import nn
 
 from hpt.config import EmbodimentConfig, Execution, ModelConfig, parse_execution
 from hpt.encoders import build_encoder
-from hpt.heads import build_head
+from hpt.heads import build_head, head_class, select_features
 from hpt.normalizer import Normalizer
 from hpt.posenc import sinusoid_table
 from hpt.rollout import Rollouts, act
@@ -75,11 +75,11 @@ class Policy(nn.Module):
         if emb.cameras and "image" in self.encoders:
             new.append(Stem(self.encoders["image"].feature_dim, **stem_args))
             self.stems[f"{domain}_image"] = new[-1]
-        self.heads[domain] = build_head(c.head, c.embed_dim, emb.action_dim, c.action_horizon, c)
+        self.heads[domain] = build_head(c.head, c.embed_dim, emb.action_dim, c.action_horizon, c.pooling)
         new.append(self.heads[domain])
         for m in new:
             m.apply(init_weights)
-        if c.pooling == "action_token":
+        if c.uses_action_tokens:
             self.action_tokens[domain] = nn.Parameter(torch.randn(1, c.action_horizon, c.embed_dim) * INIT_SCALE)
         c.embodiments[domain] = emb
         self.set_normalizers(domain, normalizers or {
@@ -161,7 +161,8 @@ class Policy(nn.Module):
 
     def forward_features(self, domain: str, state: torch.Tensor, images: torch.Tensor | None = None,
                          reference: bool = False) -> torch.Tensor:
-        """(B, T, state_dim) raw states [+ (B, T, V, H, W, 3) uint8 images or (B, T, V, L, C) features] -> (B, K, D)."""
+        """(B, T, state_dim) raw states [+ (B, T, V, H, W, 3) uint8 images or (B, T, V, L, C) features] -> (B, K, D),
+        the trunk output the head reads (what it consumes: hpt.heads.registry)."""
         tokens = {}
         image_stem = self.stems[f"{domain}_image"] if f"{domain}_image" in self.stems else None
         if image_stem is not None:
@@ -172,15 +173,12 @@ class Policy(nn.Module):
         s = self.normalize(domain, "state", state) if self.config.normalize_state else state
         tokens["state"] = self.stems[f"{domain}_state"](self._history(s)[:, :, None], reference=reference)
         x = torch.cat([tokens[m] for m in self.config.modalities if m in tokens], dim=1)
-        if self.config.pooling == "action_token":
+        c = self.config
+        if c.uses_action_tokens:
             x = torch.cat([x, self.action_tokens[domain].expand(len(x), -1, -1)], dim=1)
         x = x + sinusoid_table(x.shape[1], x.shape[2], like=x)
         x = self.trunk["trunk"](x, reference=reference)
-        if self.config.head == "transformer":
-            return x
-        if self.config.pooling == "action_token":
-            return x[:, -self.config.action_horizon:]
-        return x.mean(dim=1, keepdim=True)
+        return select_features(x, head_class(c.head.kind).consumes, c.pooling, c.action_horizon)
 
     def compute_loss(self, domain: str, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """Training loss on one single-embodiment batch {"state", "action" (B, H, A) raw, ["images"]}."""

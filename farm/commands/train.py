@@ -8,7 +8,8 @@ HELP = "train an HPT policy on one or more farm datasets (pre-training, transfer
 
 
 def add_arguments(parser) -> None:
-    from hpt.config import HEADS, TRUNK_SIZES
+    from hpt.config import TRUNK_SIZES
+    from hpt.heads import HEADS
 
     p = parser
     p.add_argument("--data", action="append", required=True, metavar="DIR",
@@ -26,7 +27,8 @@ def add_arguments(parser) -> None:
     p.add_argument("--init", metavar="CKPT", help="pre-trained checkpoint: ours, or official (trunk.pth + config.yaml)")
     p.add_argument("--freeze-trunk", action="store_true", help="train only stems and heads (needs --init)")
     p.add_argument("--no-trunk", action="store_true", help="baseline: stem -> head, no trunk")
-    p.add_argument("--head", default="mlp", choices=list(HEADS))
+    p.add_argument("--head", default="mlp", choices=list(HEADS),
+                   help="action head (hpt.heads: one class per head, registered with @register_head)")
     p.add_argument("--encoder", default="resnet18", help="vision encoder: resnet18 (frozen, ImageNet), cnn, keypoints (spatial softmax), none")
     p.add_argument("--encoder-weights", metavar="FILE", help="resnet18-f37072fd.pth when not in the torch hub cache")
     p.add_argument("--pooling", default="mean", choices=["mean", "action_token"])
