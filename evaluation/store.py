@@ -3,7 +3,7 @@
     <out>/records.jsonl   one EpisodeRecord per line, appended (and fsync'ed) as episodes end
     <out>/run.json        the settings records depend on (seed, step limit, image size, policies)
     <out>/.lock           held while a `farm eval` writes here, so two runs cannot interleave
-                          (generators.output_lock: the one lock of every output directory)
+                          (generators.dataset.lock: the one lock of every output directory)
 
 A re-run reads the records and skips their keys, so nothing is ever run or written twice. A line
 torn by a crash mid-write is cut off when the store is next opened for writing. run.json is written
@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from evaluation.records import EpisodeKey, EpisodeRecord
-from generators.output_lock import OutputLock, OutputLockedError
+from generators.dataset.lock import OutputLock, OutputLockedError
 
 RECORDS = "records.jsonl"
 RUN = "run.json"

@@ -21,7 +21,7 @@ import ray
 from evaluation.policies import EXPERT, RANDOM, ExpertActor, PolicyServerLost, RandomActor, ServedActor
 from evaluation.records import OK, POLICY_ERROR, SERVER_ERROR, SIM_ERROR
 from evaluation.tasks import EpisodeTask
-from evaluation.video import encode_mp4, tile_cameras
+from generators.dataset.video import encode_mp4, tile_cameras
 
 MAX_CACHED_ENVS = 3  # envs per worker; each holds a simulator and maybe a GL context
 

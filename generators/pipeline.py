@@ -20,7 +20,7 @@ from typing import Any, Callable
 
 from generators.actors import EpisodeJob, EpisodeOutcome
 from generators.dataset import RESERVE_BYTES, DatasetError, DatasetWriter, check_free_space, free_bytes
-from generators.output_lock import lock_outputs
+from generators.dataset.lock import lock_outputs
 from generators.recipe import EnvPlan
 
 SHARD_BYTES = 256 * 2**20  # aim for shard files of about this size (uncompressed)

@@ -41,7 +41,7 @@ from generators.dataset import (
     utc_now,
     write_json_atomic,
 )
-from generators.output_lock import lock_outputs
+from generators.dataset.lock import lock_outputs
 from generators.replay import STATE_ATOL, StateCheck, render_config, rerender_steps
 
 # Finished episodes held while an earlier one still renders, per worker: bounds the driver's memory.
@@ -69,7 +69,7 @@ def plan_render(source: str | os.PathLike, out: str | os.PathLike, *, image_size
                 cameras: list[str] | None = None, allow_incomplete: bool = False) -> RenderPlan:
     """Check the source (it must pass `farm verify`; with `allow_incomplete`, an unfinished one may)
     and the render settings."""
-    from generators.verify import verify_dataset
+    from generators.dataset.verify import verify_dataset
 
     source, out = Path(source), Path(out)
     if out.resolve() == source.resolve():

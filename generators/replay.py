@@ -162,7 +162,7 @@ def _make_env(plan: ReplayPlan):
 def _frames(env, episode: Episode) -> tuple[list[np.ndarray], dict[str, Any]]:
     """The episode's frames (all cameras side by side; stored ones when `env` is None) and what
     re-rendering found."""
-    from evaluation.video import tile_cameras
+    from generators.dataset.video import tile_cameras
 
     if env is None:
         cams = list(episode.images)
@@ -193,7 +193,7 @@ def rerender_steps(env, seed: int, sim_states: np.ndarray) -> Iterator[dict[str,
 
 def _write_video(path: Path, frames: list[np.ndarray], fps: float) -> Path:
     """The mp4 under its final name only once it is whole."""
-    from evaluation.video import encode_mp4
+    from generators.dataset.video import encode_mp4
 
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_bytes(encode_mp4(frames, fps))

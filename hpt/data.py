@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from generators.dataset import DatasetError, FarmDataset
-from generators.verify import REGENERATE, verify_dataset
+from generators.dataset.verify import REGENERATE, verify_dataset
 from hpt.config import EmbodimentConfig
 from hpt.features import episode_features
 from hpt.normalizer import Normalizer, merge_stats
@@ -25,7 +25,7 @@ VAL_RATIO = 0.1
 def expand_dataset_dirs(paths: list[str]) -> list[str]:
     """Each path as given if it is a dataset; a folder of datasets (a `farm generate --out`) as the
     datasets in it, found as `farm verify` finds them."""
-    from generators.verify import find_datasets
+    from generators.dataset.verify import find_datasets
 
     out: list[str] = []
     for p in paths:

@@ -16,7 +16,7 @@ import pytest
 import cluster
 import envs._template.template  # noqa: F401
 from farm.cli import main
-from generators.output_lock import OutputLock
+from generators.dataset.lock import OutputLock
 
 ENV = "template/planar2/reach"
 DIRNAME = "template__planar2__reach"

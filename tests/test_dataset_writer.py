@@ -62,7 +62,7 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path):
 
 
 def test_stats_come_from_the_committed_rows_and_equal_the_shards_read_back(tmp_path, monkeypatch):
-    from generators import dataset
+    from generators.dataset import writer
     from generators.dataset import STATS, compute_stats
 
     read_back = []
@@ -78,9 +78,9 @@ def test_stats_come_from_the_committed_rows_and_equal_the_shards_read_back(tmp_p
     stats = json.loads((tmp_path / "fresh" / STATS).read_text())
     assert stats == json.loads(json.dumps(compute_stats(original(FarmDataset(tmp_path / "fresh")))))
     assert stats["episodes"] == 6 and stats["samples"] == 24
-    monkeypatch.setattr(dataset, "STATS_ROWS_BYTES", 100)  # the rows of one episode: the rest is read back
+    monkeypatch.setattr(writer, "STATS_ROWS_BYTES", 100)  # the rows of one episode: the rest is read back
     _run(_writer(tmp_path / "big"))
-    monkeypatch.setattr(dataset, "STATS_ROWS_BYTES", 16 * 2**20)
+    monkeypatch.setattr(writer, "STATS_ROWS_BYTES", 16 * 2**20)
     _run(_writer(tmp_path / "cut"), stop_after=3)
     _run(_writer(tmp_path / "cut"))  # resumed: the first run's rows are on disk only
     assert read_back == ["big", "cut"]
@@ -132,13 +132,13 @@ def _write_demo_high_level(data, k, ep):
 
 
 def test_shard_bytes_equal_h5py_high_level_writes(tmp_path):
-    from generators.dataset import _write_demo
+    from generators.dataset.hdf5 import write_demo
 
     episodes = [_episode(s, success=s % 2 == 0, steps=3 + s) for s in range(4)]
     episodes[1].info = {"note": "caf\u00e9", "n": 3}
     episodes[2].executed_actions = episodes[2].actions + 0.5
     episodes[3].images = {}
-    for name, write in (("fast", _write_demo), ("reference", _write_demo_high_level)):
+    for name, write in (("fast", write_demo), ("reference", _write_demo_high_level)):
         with h5py.File(tmp_path / f"{name}.hdf5", "w") as f:
             data = f.create_group("data")
             for k, ep in enumerate(episodes):

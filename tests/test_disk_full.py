@@ -14,7 +14,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from generators import dataset
+from generators.dataset import space
 from generators.dataset import MANIFEST, DatasetWriter, DiskFullError, Episode, FarmDataset, sha256_file
 
 ENV = "template/planar2/reach"
@@ -112,7 +112,7 @@ def test_a_simulated_write_failure_gives_the_same_clean_stop(tmp_path, monkeypat
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         reserve(fd, offset, length)
 
-    monkeypatch.setattr(dataset.os, "posix_fallocate", a_disk_of_1500_kib)
+    monkeypatch.setattr(space.os, "posix_fallocate", a_disk_of_1500_kib)
     out = tmp_path / "ds"
     writer = _writer(out, episodes_per_shard=25)  # 25 episodes of 60 KiB do not fit
     with pytest.raises(DiskFullError, match=f"^no space left on {out} .No space left on device writing shard-0000"):

@@ -114,7 +114,7 @@ def test_a_lock_left_by_a_killed_train_does_not_change_the_checkpoint_identity(c
     import shutil
 
     from evaluation.policies import checkpoint_digest
-    from generators.output_lock import LOCK_FILE
+    from generators.dataset.lock import LOCK_FILE
 
     copy = tmp_path / "ckpt"
     shutil.copytree(checkpoint, copy)

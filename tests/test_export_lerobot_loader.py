@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from farm.cli import main
-from generators import export_lerobot
+from generators.dataset import export_lerobot
 
 ROOT = Path(__file__).resolve().parent.parent
 CHECK = ROOT / "scripts" / "check-lerobot.sh"

@@ -17,7 +17,7 @@ from generators.actors import EpisodeJob  # noqa: E402
 from generators.dataset import MANIFEST, FarmDataset  # noqa: E402
 from generators.experts import expert_for, rollout  # noqa: E402
 from generators.recipe import GenerationSettings, RecipeError, load_recipe, plan_envs  # noqa: E402
-from generators.verify import verify_tree  # noqa: E402
+from generators.dataset.verify import verify_tree  # noqa: E402
 
 ENV = "template/planar2/reach"
 DIRNAME = "template__planar2__reach"

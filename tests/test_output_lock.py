@@ -1,4 +1,4 @@
-"""One output directory, one writer: the lock every writing command takes (generators.output_lock),
+"""One output directory, one writer: the lock every writing command takes (generators.dataset.lock),
 and two real `farm generate` processes started at once into one --out."""
 import json
 import os
@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from generators.dataset import MANIFEST, FarmDataset
-from generators.output_lock import LOCK_FILE, OutputLock, OutputLockedError
+from generators.dataset.lock import LOCK_FILE, OutputLock, OutputLockedError
 
 ENV = "template/planar2/reach"
 DIRNAME = "template__planar2__reach"
-HOLD = ("import sys, time; from generators.output_lock import OutputLock; "
+HOLD = ("import sys, time; from generators.dataset.lock import OutputLock; "
         "OutputLock(sys.argv[1], 'farm generate').acquire(); print('locked', flush=True); time.sleep(600)")
 
 
@@ -124,7 +124,7 @@ def test_two_generate_processes_into_one_out_one_refused_one_complete(tmp_path):
 
 
 def test_an_hpt_zarr_export_keeps_the_lock_of_its_directory(write_template_dataset, tmp_path):
-    from generators.export_zarr import export_hpt_zarr
+    from generators.dataset.export_zarr import export_hpt_zarr
 
     import envs._template.template  # noqa: F401
 

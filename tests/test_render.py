@@ -12,7 +12,7 @@ import pytest
 from farm.cli import main
 from generators.dataset import MANIFEST, DatasetError, FarmDataset, sha256_file
 from generators.render import plan_render, render_dataset, render_datasets
-from generators.verify import verify_dataset
+from generators.dataset.verify import verify_dataset
 
 DIRNAME = "metaworld__sawyer__reach-v3"
 

@@ -20,10 +20,10 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from generators.export_lerobot import export_lerobot
-    from generators.export_zarr import export_hpt_zarr
-    from generators.output_lock import lock_outputs
-    from generators.verify import find_datasets, verify_dataset
+    from generators.dataset.export_lerobot import export_lerobot
+    from generators.dataset.export_zarr import export_hpt_zarr
+    from generators.dataset.lock import lock_outputs
+    from generators.dataset.verify import find_datasets, verify_dataset
 
     exporter = {"lerobot": export_lerobot, "hpt-zarr": export_hpt_zarr}[args.format]
     datasets = find_datasets(args.directory)

@@ -26,7 +26,7 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from generators.render import plan_render, render_datasets
-    from generators.verify import find_datasets, verify_dataset
+    from generators.dataset.verify import find_datasets, verify_dataset
 
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")

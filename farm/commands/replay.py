@@ -25,7 +25,7 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     from generators.dataset import MANIFEST, FarmDataset
     from generators.replay import STATE_ATOL, plan_replay, replay
-    from generators.verify import find_datasets
+    from generators.dataset.verify import find_datasets
 
     if not (args.directory / MANIFEST).exists():
         found = find_datasets(args.directory)  # names what is there, or says nothing is

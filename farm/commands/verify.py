@@ -12,7 +12,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from generators.verify import verify_tree
+    from generators.dataset.verify import verify_tree
 
     reports = verify_tree(args.directory)
     for r in reports:

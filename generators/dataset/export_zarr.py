@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from generators.dataset import FarmDataset
-from generators.output_lock import LOCK_FILE
+from generators.dataset.lock import LOCK_FILE
+from generators.dataset.reader import FarmDataset
 
 STEPS_PER_CHUNK = 4096  # rows of state/action per zarr chunk
 

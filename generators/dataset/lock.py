@@ -11,9 +11,8 @@ nothing stale has to be detected, aged or cleaned up (its file is simply locked 
 the descriptor close-on-exec, so no child process (ffmpeg, a simulator) inherits it and
 holds it on past its parent.
 
-This module lives in `generators`, beside the dataset format, because `hpt` may import only the
-dataset format from `generators` (DESIGN.md) and `farm train` needs the lock as much as the dataset
-writer does; `evaluation` uses it too.
+This module lives in the dataset package because `hpt` may import only that package of `generators`
+(DESIGN.md) and `farm train` needs the lock as much as the dataset writer does; `evaluation` uses it too.
 """
 from __future__ import annotations
 

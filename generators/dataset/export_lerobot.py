@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from generators.dataset import FarmDataset
+from generators.dataset.reader import FarmDataset
 
 CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000  # files per chunk directory, as LeRobot's default

@@ -14,16 +14,10 @@ from typing import Any
 import h5py
 import numpy as np
 
-from generators.dataset import (
-    IMAGE_SUFFIX,
-    MANIFEST,
-    SHARD_PATTERN,
-    STATS,
-    DatasetError,
-    demo_keys,
-    read_manifest,
-    sha256_file,
-)
+from generators.dataset.errors import DatasetError
+from generators.dataset.hdf5 import demo_keys
+from generators.dataset.layout import IMAGE_SUFFIX, MANIFEST, SHARD_PATTERN, STATS
+from generators.dataset.manifest import read_manifest, sha256_file
 
 FINITE_ARRAYS = ("obs/state", "actions", "rewards", "states")
 REGENERATE = "re-run the same `farm generate` command to regenerate it"

@@ -1,4 +1,7 @@
-"""mp4 videos of evaluation episodes (imageio + its bundled ffmpeg)."""
+"""Episode videos: mp4 encoding (imageio + its bundled ffmpeg) and the tiling of camera views into one frame.
+
+Below both generators/ (`farm replay`) and evaluation/ (episode videos), so both show episodes alike.
+"""
 from __future__ import annotations
 
 import os
