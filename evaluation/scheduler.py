@@ -33,6 +33,7 @@ from evaluation.servers import PolicyServers
 from evaluation.store import ResultsStore
 from evaluation.tasks import EpisodeTask
 from evaluation.worker import EpisodeOutcome, simulator_worker_actor
+from generators.dataset.atomic import write_bytes_atomic
 from generators.scheduling import BatchSizer
 
 HEARTBEAT_EVERY_S = 1.0
@@ -327,9 +328,7 @@ class _Run:
         rel = Path("videos") / task.policy / task.env.replace("/", "__") / f"ep{task.episode:04d}-seed{task.seed}-{verdict}.mp4"
         path = Path(self.config.out) / rel
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".mp4.tmp")
-        tmp.write_bytes(outcome.video_mp4)
-        os.replace(tmp, path)
+        write_bytes_atomic(path, outcome.video_mp4)
         return str(rel)
 
     # ---- reliability ---------------------------------------------------------------------------

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from evaluation.records import EpisodeKey, EpisodeRecord
+from generators.dataset.atomic import write_json_atomic
 from generators.dataset.lock import OutputLock, OutputLockedError
 
 RECORDS = "records.jsonl"
@@ -113,9 +114,7 @@ class ResultsStore:
         """The run has started: write its settings and open the records for appending (once)."""
         if self._records is not None:
             return
-        tmp = self.out / (RUN + ".tmp")
-        tmp.write_text(json.dumps(self._merged, indent=1, sort_keys=True))
-        os.replace(tmp, self.out / RUN)
+        write_json_atomic(self.out / RUN, self._merged, sort_keys=True)
         self._cut_torn_line()
         self._records = (self.out / RECORDS).open("a", encoding="utf-8")
 

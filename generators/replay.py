@@ -21,6 +21,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from generators.dataset import DatasetError, Episode, FarmDataset
+from generators.dataset.atomic import atomic_path, write_bytes_atomic
 
 # obs/state is stored as float32: a restored simulator state reproduces it to ~1e-6.
 STATE_ATOL = 1e-4
@@ -195,9 +196,7 @@ def _write_video(path: Path, frames: list[np.ndarray], fps: float) -> Path:
     """The mp4 under its final name only once it is whole."""
     from generators.dataset.video import encode_mp4
 
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(encode_mp4(frames, fps))
-    os.replace(tmp, path)
+    write_bytes_atomic(path, encode_mp4(frames, fps))
     return path
 
 
@@ -234,8 +233,7 @@ def filmstrip(strips: list[tuple[ReplayedEpisode, list[tuple[int, np.ndarray]]]]
         row[0].set_ylabel(label, fontsize=7, rotation=0, ha="right", va="center")
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_path(path, ".tmp.png") as tmp:  # savefig picks the format from the last suffix
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)
     return path

@@ -20,6 +20,7 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
+from generators.dataset.atomic import atomic_path
 from hpt.config import ModelConfig
 from hpt.heads import head_class
 from hpt.normalizer import Normalizer
@@ -30,9 +31,8 @@ CONFIG, WEIGHTS, NORMALIZERS, TRAIN_STATE = "config.json", "model.safetensors", 
 
 
 def _write_atomic(path: Path, write) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        write(tmp)
 
 
 def save_checkpoint(policy, directory: str | os.PathLike, train_state: dict[str, Any] | None = None,

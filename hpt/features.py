@@ -6,12 +6,13 @@ keyed by the dataset's shard digests and cameras; a changed dataset or camera li
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import h5py
 import numpy as np
 import torch
+
+from generators.dataset.atomic import atomic_path
 
 BATCH = 64
 
@@ -47,12 +48,10 @@ def episode_features(dataset, cameras: list[str], image_size: int, encoder, devi
     feats = [encode_frames(encoder, frames_of(i), device) for i in range(len(dataset))]
     try:
         path.parent.mkdir(exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        with h5py.File(tmp, "w") as f:
+        with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
             f.attrs["key"] = key
             for i, x in enumerate(feats):
                 f.create_dataset(f"ep_{i}", data=x)
-        os.replace(tmp, path)
     except OSError:
         pass  # read-only dataset: features stay in memory for this run
     return feats

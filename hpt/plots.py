@@ -5,6 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
+from generators.dataset.atomic import atomic_path
+
 
 def plot_losses(history: list[dict], path: Path) -> None:
     """Training loss (raw and smoothed) and per-dataset validation loss against step, log scale."""
@@ -33,7 +35,6 @@ def plot_losses(history: list[dict], path: Path) -> None:
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
+    with atomic_path(path, ".tmp.png") as tmp:  # savefig picks the format from the last suffix
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
-    tmp.replace(path)

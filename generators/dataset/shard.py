@@ -2,12 +2,12 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import h5py
 
+from generators.dataset.atomic import fsync_file, publish
 from generators.dataset.episode import Episode
 from generators.dataset.errors import DatasetError
 from generators.dataset.hdf5 import write_demo
@@ -65,11 +65,10 @@ class ShardFile:
             self._space.release()
             self._file = None
         if self._digest is None:
-            with open(self._tmp, "rb+") as f:
-                os.fsync(f.fileno())
+            fsync_file(self._tmp)
             self._digest = sha256_file(self._tmp)
         if self._tmp.exists():
-            os.replace(self._tmp, self.path)
+            publish(self._tmp, self.path)
         return self._digest
 
     def abandon(self) -> None:
