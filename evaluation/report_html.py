@@ -291,16 +291,18 @@ def _comparison_tr(c: Comparison) -> str:
 
 
 def _comparison_tables(report: Report) -> str:
-    """Pairs over all envs first (open), then per env grouped by suite (folded when long)."""
+    """Each pair of policies per suite and over all envs first (open), then per env grouped by suite
+    (folded when long)."""
     if not report.comparisons:
         return ""
-    head = ["A", "B", "env", "pairs", "A %", "B %", "A - B (pts)", "95% CI", "McNemar p"]
+    head = ["A", "B", "scope", "pairs", "A %", "B %", "A - B (pts)", "95% CI", "McNemar p"]
     caption = "Newcombe paired score CI; exact McNemar test on the discordant seeds (* p &lt; 0.05)"
-    overall = [c for c in report.comparisons if c.scope == "all envs"]
+    overall = report.suite_comparisons + [c for c in report.comparisons if c.scope == "all envs"]
     per_env = [c for c in report.comparisons if c.scope != "all envs"]
-    out = ['<h2 id="pairs">Paired comparisons (same seeds)</h2>']
-    if overall:
-        out.append(_table(head, [("", [_comparison_tr(c) for c in overall])], caption))
+    pairs = list(dict.fromkeys((c.a, c.b) for c in overall))
+    by_pair = [(f"{_esc(a)} &minus; {_esc(b)}", [_comparison_tr(c) for c in overall if (c.a, c.b) == (a, b)])
+               for a, b in pairs]
+    out = ['<h2 id="pairs">Paired comparisons (same seeds)</h2>', _table(head, by_pair, caption)]
     groups = [(_esc(s), [_comparison_tr(c) for c in per_env if suite_of(c.scope) == s])
               for s in sorted({suite_of(c.scope) for c in per_env})]
     out.append(_folded(f"{len(per_env)} per-env comparisons", _table(head, groups, caption), len(per_env)))

@@ -58,6 +58,8 @@ class Report:
     comparisons: list[Comparison]
     errors: list[EpisodeRecord]
     batch_reruns: int = 0  # episodes re-run alone because a worker died in a call they shared
+    # The pairs of `comparisons` pooled per suite (the HTML page's summary of them)
+    suite_comparisons: list[Comparison] = field(default_factory=list)
 
     def in_sample_note(self) -> str:
         """One sentence on in-sample rows ("" when there are none)."""
@@ -91,7 +93,8 @@ def build_report(records: list[EpisodeRecord]) -> Report:
         means.append(_mean_row(p, "overall", mine))
     errors = [r for r in records if r.status != OK or r.retries]
     return Report(rows=rows, means=means, comparisons=_comparisons(policies, records), errors=errors,
-                  batch_reruns=sum(r.batch_reruns > 0 for r in records))
+                  batch_reruns=sum(r.batch_reruns > 0 for r in records),
+                  suite_comparisons=_suite_comparisons(policies, records))
 
 
 def _env_row(policy: str, env: str, records: list[EpisodeRecord]) -> RateRow:
@@ -134,11 +137,24 @@ def _modes(modes) -> str:
     return ", ".join(sorted({m for m in modes if m and m != "-"})) or "-"
 
 
-def _comparisons(policies: list[str], records: list[EpisodeRecord]) -> list[Comparison]:
+def _outcomes(records: list[EpisodeRecord]) -> dict[str, dict[tuple[str, int], bool]]:
+    """policy -> (env, seed) -> success, over the episodes that count for the policy."""
     outcome: dict[str, dict[tuple[str, int], bool]] = defaultdict(dict)
     for r in records:
         if r.counts_for_policy:
             outcome[r.policy][(r.env, r.seed)] = bool(r.success)
+    return outcome
+
+
+def _pooled(outcome: dict[str, dict[tuple[str, int], bool]], a: str, b: str, scope: str, keys) -> Comparison:
+    """a against b over (env, seed) keys both ran, each key one pair."""
+    index = {k: i for i, k in enumerate(sorted(keys))}
+    return Comparison(a, b, scope, compare_paired({index[k]: outcome[a][k] for k in index},
+                                                  {index[k]: outcome[b][k] for k in index}))
+
+
+def _comparisons(policies: list[str], records: list[EpisodeRecord]) -> list[Comparison]:
+    outcome = _outcomes(records)
     out = []
     for a, b in itertools.combinations(policies, 2):
         envs = sorted({e for e, _ in outcome[a]} & {e for e, _ in outcome[b]})
@@ -147,7 +163,17 @@ def _comparisons(policies: list[str], records: list[EpisodeRecord]) -> list[Comp
             pb = {s: v for (e, s), v in outcome[b].items() if e == env}
             out.append(Comparison(a, b, env, compare_paired(pa, pb)))
         if len(envs) > 1:
-            keys = {k: i for i, k in enumerate(sorted(set(outcome[a]) & set(outcome[b])))}
-            out.append(Comparison(a, b, "all envs", compare_paired(
-                {keys[k]: outcome[a][k] for k in keys}, {keys[k]: outcome[b][k] for k in keys})))
+            out.append(_pooled(outcome, a, b, "all envs", set(outcome[a]) & set(outcome[b])))
+    return out
+
+
+def _suite_comparisons(policies: list[str], records: list[EpisodeRecord]) -> list[Comparison]:
+    """Every pair of policies per suite ("suite:<name>"), each (env, seed) both ran one pair."""
+    outcome = _outcomes(records)
+    out = []
+    for a, b in itertools.combinations(policies, 2):
+        shared = set(outcome[a]) & set(outcome[b])
+        for suite in sorted({suite_of(e) for e, _ in shared}):
+            keys = {k for k in shared if suite_of(k[0]) == suite}
+            out.append(_pooled(outcome, a, b, f"suite:{suite}", keys))
     return out

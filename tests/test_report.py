@@ -172,3 +172,23 @@ def test_a_screenshot_of_the_page_shows_the_suite_summary(farm_run, tmp_path):
     assert colours <= seen  # every suite cell painted in its rate's colour
     if os.environ.get("REPORT_SCREENSHOT"):
         image.save(os.environ["REPORT_SCREENSHOT"], optimize=True)
+
+
+def test_pairs_of_policies_are_compared_per_suite_on_the_seeds_both_ran(farm_run):
+    out, ids = farm_run
+    records = read_records(out)
+    report = build_report(records)
+    won = {(r.policy, r.env, r.seed): bool(r.success) for r in records if r.counts_for_policy}
+    suites = sorted({suite_of(e) for e in ids})
+    pairs = [(c.a, c.b) for c in report.comparisons if c.scope == "all envs"]
+    assert [(c.a, c.b, c.scope) for c in report.suite_comparisons] == [
+        (a, b, f"suite:{s}") for a, b in pairs for s in suites]
+    for c in report.suite_comparisons:
+        keys = [(e, s) for (p, e, s) in won
+                if p == c.a and (c.b, e, s) in won and f"suite:{suite_of(e)}" == c.scope]
+        diff = sum(won[(c.a, *k)] - won[(c.b, *k)] for k in keys) / len(keys)
+        assert (c.result.n, c.result.difference) == (len(keys), pytest.approx(diff))
+        assert c.result.ci_low <= c.result.difference <= c.result.ci_high
+    page = (out / "report.html").read_text()
+    summary = page[page.index('id="pairs"'):page.index("per-env comparisons")]
+    assert summary.count("&minus;") == len(pairs) and summary.count("suite:") == len(pairs) * len(suites)
