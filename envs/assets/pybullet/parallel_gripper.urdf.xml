@@ -1,4 +1,4 @@
-<!-- A simple parallel gripper, appended to an arm URDF that has none (see envs/pybullet.py).
+<!-- A simple parallel gripper, appended to an arm URDF that has none (see envs/pybullet/urdf.py).
      $parent is the arm's flange link; $xyz/$rpy place the palm on it. The palm's z axis is the
      approach direction, the fingers slide along its y axis; farm_tcp lies between the fingertips.
      Finger joint value = how far that finger stands open (0 = closed at the centre, 0.04 = open). -->

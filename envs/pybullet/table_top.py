@@ -1,37 +1,19 @@
-"""PyBullet table-top pick-and-place, written by the project: a table, a cube, a target marker.
-
-Tasks `pick-cube` (grasp and lift the cube) and `place-cube` (put it on the target), for every arm in
-`ARMS`: ids `pybullet/<arm>/<task>`. An arm is data (`ArmSpec`: URDF, joints, gripper, home pose);
-`register_arm(ArmSpec(...))` adds a new one without new code (docs/envs/pybullet.md).
-
-The action is an end-effector delta (position + yaw) and a gripper command; the env turns it into joint
-targets with damped-least-squares IK computed by pinocchio on the same URDF that PyBullet simulates
-(`ArmKinematics`, shared by every arm and by the scripted expert).
-"""
+"""The table-top scene in PyBullet DIRECT mode: a table, a 4 cm cube, a target marker, one arm."""
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import math
 import os
-import re
 import sys
-import tempfile
-from dataclasses import dataclass
-from importlib import metadata
-from pathlib import Path
-from string import Template
 from types import SimpleNamespace
 
 import numpy as np
 
 from envs.base import FarmEnv
-from envs.registry import register
-from envs.spec import EmbodimentSpec, TaskSpec
-
-ASSETS = Path(__file__).resolve().parent / "assets" / "pybullet"
-GRIPPER_FRAGMENT = ASSETS / "parallel_gripper.urdf.xml"
-ADDED_GRIPPER_JOINTS = ("farm_finger_left_joint", "farm_finger_right_joint")
+from envs.pybullet.arm_spec import ARMS, CONTROL_HZ
+from envs.pybullet.kinematics import ArmKinematics, down_rotation, tcp_yaw
+from envs.pybullet.urdf import assembled_urdf
+from envs.spec import TaskSpec
 
 CUBE_HALF = 0.02  # the cube is 4 cm wide: it fits every gripper here (8 cm stroke)
 TABLE_TOP = 0.0  # robots stand on the table top, the world's z = 0
@@ -39,231 +21,20 @@ WORKSPACE_LOW, WORKSPACE_HIGH = (0.42, -0.15), (0.62, 0.15)  # cube and target x
 TARGET_MIN_DISTANCE = 0.1
 HOME_TCP = (0.5, 0.0, 0.25)  # every arm starts with its fingers pointing down above the workspace
 PHYSICS_HZ = 240.0
-CONTROL_HZ = 20.0
-MAX_DELTA_POS, MAX_DELTA_YAW = 0.03, 0.2  # per control step: metres, radians
 PER_STEP_CALLS = ("stepSimulation", "getJointStates", "getBasePositionAndOrientation",
                   "setJointMotorControlArray", "getCameraImage", "computeViewMatrix")
 TCP_LOW, TCP_HIGH = np.array((0.15, -0.5, TABLE_TOP + 0.005)), np.array((0.85, 0.5, 0.6))  # IK targets
 LIFT_HEIGHT = 0.06  # pick-cube succeeds once the held cube's bottom is this far above the table
 PLACE_TOLERANCE = 0.03
 
-
-@dataclass(frozen=True)
-class ArmSpec:
-    """One arm, described by data: a new arm is a new entry, not new code.
-
-    `urdf` is `pybullet_data:<path>`, `example-robot-data:<path under share/>` or a file path. Arms
-    without a gripper get the project's parallel gripper mounted on `gripper_mount` (their flange).
-    """
-
-    name: str
-    urdf: str
-    arm_joints: tuple[str, ...]
-    home: tuple[float, ...]  # joint seed of the home pose; IK then puts the TCP at HOME_TCP
-    tcp_link: str = "farm_tcp"  # tool centre point between the fingertips; its z axis is the approach
-    gripper_joints: tuple[str, ...] = ADDED_GRIPPER_JOINTS
-    gripper_open: float = 0.04  # per finger joint
-    gripper_closed: float = 0.0
-    gripper_mount: str | None = None  # flange link for the added gripper; None: the URDF has a gripper
-    mount_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    mount_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    arm_force: float = 300.0  # N or N.m per arm joint motor
-    gripper_force: float = 40.0
-    description: str = ""
-
-    def __post_init__(self) -> None:
-        if len(self.home) != len(self.arm_joints):
-            raise ValueError(
-                f"arm {self.name!r}: home has {len(self.home)} values, arm_joints has {len(self.arm_joints)}; "
-                "give one home angle per arm joint"
-            )
-        if not self.gripper_joints:
-            raise ValueError(f"arm {self.name!r}: gripper_joints is empty; leave the default to add a gripper")
-
-    def embodiment(self) -> EmbodimentSpec:
-        """The farm's static description of this arm (state, action, cameras)."""
-        return EmbodimentSpec(
-            sim="pybullet",
-            robot=self.name,
-            state_names=tuple(f"{j}_pos" for j in self.arm_joints) + ("ee_x", "ee_y", "ee_z", "gripper_opening"),
-            action_names=("ee_dx", "ee_dy", "ee_dz", "ee_dyaw", "gripper"),
-            action_space_kind="ee_delta_pos_yaw+gripper",
-            action_low=(-MAX_DELTA_POS,) * 3 + (-MAX_DELTA_YAW, -1.0),
-            action_high=(MAX_DELTA_POS,) * 3 + (MAX_DELTA_YAW, 1.0),
-            cameras=("front", "wrist"),
-            control_hz=CONTROL_HZ,
-            robot_model=self.name,
-            description=self.description or f"{self.name} arm in PyBullet, pinocchio IK",
-        )
-
-
 TASKS = (
     TaskSpec("pick-cube", "pick up the red cube", max_episode_steps=100, options={"goal": "lift"}),
     TaskSpec("place-cube", "put the red cube on the green target", max_episode_steps=160, options={"goal": "place"}),
 )
 
-ARMS: dict[str, ArmSpec] = {}
-
-
-# ---- the URDF both simulators load ------------------------------------------------------------
-def urdf_source(arm: ArmSpec) -> Path:
-    """The arm's original URDF file, or FileNotFoundError saying which package provides it."""
-    scheme, _, rest = arm.urdf.partition(":")
-    if scheme == "pybullet_data" and rest:
-        import pybullet_data
-
-        path = Path(pybullet_data.getDataPath()) / rest
-    elif scheme == "example-robot-data" and rest:
-        path = _robot_data_share() / rest
-    else:
-        path = Path(arm.urdf)
-    if not path.is_file():
-        raise FileNotFoundError(f"arm {arm.name!r}: URDF {arm.urdf!r} not found at {path}; check the path "
-                                "(example-robot-data URDFs need `pip install example-robot-data`)")
-    return path
-
-
-def _robot_data_share() -> Path:
-    try:
-        return Path(metadata.distribution("example-robot-data").locate_file("cmeel.prefix/share"))
-    except metadata.PackageNotFoundError:
-        raise FileNotFoundError("example-robot-data is not installed (pip install example-robot-data)") from None
-
-
-def assembled_urdf(arm: ArmSpec) -> Path:
-    """The arm's URDF with absolute mesh paths (and the added gripper), cached by content.
-
-    PyBullet and pinocchio load this one file, so the IK model is exactly the simulated robot.
-    """
-    source = urdf_source(arm)
-    text = _absolute_mesh_paths(source.read_text(), source.parent)
-    if arm.gripper_mount:
-        gripper = Template(GRIPPER_FRAGMENT.read_text()).substitute(
-            parent=arm.gripper_mount,
-            xyz=" ".join(map(str, arm.mount_xyz)),
-            rpy=" ".join(map(str, arm.mount_rpy)),
-        )
-        end = text.rindex("</robot>")
-        text = text[:end] + gripper + "\n" + text[end:]
-    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
-    folder = Path(tempfile.gettempdir()) / "hpt_farm_pybullet"
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{arm.name}-{digest}.urdf"
-    if not path.exists():
-        # Several workers may assemble the same arm at once: write aside, then rename atomically.
-        tmp = folder / f".{path.name}.{os.getpid()}"
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    return path
-
-
-def _absolute_mesh_paths(text: str, urdf_dir: Path) -> str:
-    share = None
-
-    def resolve(match: re.Match) -> str:
-        nonlocal share
-        name = match.group(2)
-        if name.startswith("package://"):
-            rest = name[len("package://"):]
-            if (urdf_dir / rest).exists():  # pybullet_data style: package-relative to the URDF
-                return f'{match.group(1)}"{urdf_dir / rest}"'
-            share = share or _robot_data_share()
-            return f'{match.group(1)}"{share / rest}"'
-        if not os.path.isabs(name):
-            return f'{match.group(1)}"{urdf_dir / name}"'
-        return match.group(0)
-
-    return re.sub(r'(filename=)"([^"]+)"', resolve, text)
-
-
-# ---- kinematics (pinocchio) -------------------------------------------------------------------
-class ArmKinematics:
-    """Forward kinematics and damped-least-squares IK of the TCP, from the arm's URDF (pinocchio)."""
-
-    def __init__(self, urdf: Path, tcp_link: str, arm_joints: tuple[str, ...], home: np.ndarray):
-        import eigenpy
-        import pinocchio as pin
-
-        self._pin, self._eigenpy = pin, eigenpy
-        self.model = pin.buildModelFromUrdf(str(urdf))
-        self.data = self.model.createData()
-        if not self.model.existFrame(tcp_link):
-            raise ValueError(f"URDF {urdf.name} has no link {tcp_link!r} (tcp_link)")
-        self.tcp = self.model.getFrameId(tcp_link)
-        self.q_index, self.v_index = [], []
-        for name in arm_joints:
-            if not self.model.existJointName(name):
-                raise ValueError(f"URDF {urdf.name} has no joint {name!r} (arm_joints)")
-            joint = self.model.joints[self.model.getJointId(name)]
-            if joint.nq != 1:
-                raise ValueError(f"joint {name!r} has {joint.nq} configuration values; only 1-DoF arm joints work")
-            self.q_index.append(joint.idx_q)
-            self.v_index.append(joint.idx_v)
-        self.lower = self.model.lowerPositionLimit[self.q_index]
-        self.upper = self.model.upperPositionLimit[self.q_index]
-        self.home = np.asarray(home, np.float64)
-        self._q = pin.neutral(self.model)
-        self._eye6 = np.eye(6)
-        self.redundant = len(self.q_index) > 6
-
-    def _full(self, q_arm: np.ndarray) -> np.ndarray:
-        self._q[self.q_index] = q_arm
-        return self._q
-
-    def fk(self, q_arm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """TCP position and rotation matrix in the robot base frame."""
-        pin = self._pin
-        pin.framesForwardKinematics(self.model, self.data, self._full(q_arm))
-        pose = self.data.oMf[self.tcp]
-        return pose.translation.copy(), pose.rotation.copy()
-
-    def ik(self, q_arm, position, rotation, iterations: int = 1, damping: float = 0.05, null_gain: float = 0.05):
-        """Joint angles that move the TCP toward (`position`, `rotation`), from `q_arm`.
-
-        Damped least squares keeps steps bounded near singularities; a small null-space pull toward
-        the home pose keeps redundant arms from drifting along their redundancy. One iteration per
-        control step is enough there: the next step starts again from the measured pose.
-        """
-        pin, eigenpy = self._pin, self._eigenpy
-        q = np.array(q_arm, np.float64)
-        damping_eye = (damping**2) * self._eye6
-        error = np.empty(6)
-        for _ in range(iterations):
-            jac = pin.computeFrameJacobian(self.model, self.data, self._full(q), self.tcp, pin.LOCAL_WORLD_ALIGNED)
-            pose = self.data.oMf[self.tcp]  # placement updated by computeFrameJacobian
-            error[:3] = position - pose.translation
-            error[3:] = pin.log3(rotation @ pose.rotation.T)
-            J = jac[:, self.v_index]
-            # dq = z + J^T (J J^T + d^2 I)^-1 (e - J z): the DLS step plus the pull z toward home,
-            # projected onto the null space. One 6x6 solve, by Eigen (numpy's LAPACK call costs more
-            # than the whole IK at this size).
-            if self.redundant:
-                pull = null_gain * (self.home - q)
-                q = q + pull + J.T @ eigenpy.LDLT(J @ J.T + damping_eye).solve(error - J @ pull)
-            else:
-                q = q + J.T @ eigenpy.LDLT(J @ J.T + damping_eye).solve(error)
-            q = np.minimum(np.maximum(q, self.lower), self.upper)
-        return q
-
-
-def down_rotation(yaw: float) -> np.ndarray:
-    """TCP orientation pointing down at the table (z axis to -z), turned by `yaw` about the vertical."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
-
-
-def tcp_yaw(rotation: np.ndarray) -> float:
-    """Yaw of the TCP's x axis about the vertical (the inverse of `down_rotation`)."""
-    return float(np.arctan2(rotation[1, 0], rotation[0, 0]))
-
 
 def _norm(v: np.ndarray) -> float:
     return math.sqrt(float(v @ v))  # np.linalg.norm costs several times more on 3-vectors
-
-
-def wrap_angle(angle):
-    """Angle(s) in [-pi, pi)."""
-    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
 
 
 @contextlib.contextmanager
@@ -290,7 +61,6 @@ def connect_direct():
         return pybullet, BulletClient(connection_mode=pybullet.DIRECT)
 
 
-# ---- the environment ----------------------------------------------------------------------------
 class PyBulletTableTopEnv(FarmEnv):
     """A table, a 4 cm cube and a target marker in PyBullet DIRECT mode, one BulletClient per env."""
 
@@ -508,46 +278,3 @@ class PyBulletTableTopEnv(FarmEnv):
         if self.client is not None:
             self.client.disconnect()
             self.client = None
-
-
-def register_arm(arm: ArmSpec) -> ArmSpec:
-    """Add an arm: registers `pybullet/<arm>/pick-cube` and `pybullet/<arm>/place-cube`."""
-    existing = ARMS.get(arm.name)
-    if existing is not None and existing != arm:
-        raise ValueError(f"arm {arm.name!r} is already registered with a different description; pick a new name")
-    ARMS[arm.name] = arm
-    register(arm.embodiment(), TASKS, requires=("pybullet", "pinocchio"),
-             install_hint="pip install pybullet pin")(PyBulletTableTopEnv)
-    return arm
-
-
-# ---- the arms -------------------------------------------------------------------------------------
-KUKA = register_arm(ArmSpec(
-    name="kuka",
-    urdf="pybullet_data:kuka_iiwa/model.urdf",
-    arm_joints=tuple(f"lbr_iiwa_joint_{i}" for i in range(1, 8)),
-    home=(0.0, 0.6, 0.0, -1.4, 0.0, 1.1, 0.0),
-    gripper_mount="lbr_iiwa_link_7",
-    mount_xyz=(0.0, 0.0, 0.045),
-    mount_rpy=(0.0, 0.0, 3.141592653589793),  # fingers across the table at the home pose
-    description="KUKA LBR iiwa 7 (pybullet_data) with the project's parallel gripper",
-))
-PANDA = register_arm(ArmSpec(
-    name="panda",
-    urdf="pybullet_data:franka_panda/panda.urdf",
-    arm_joints=tuple(f"panda_joint{i}" for i in range(1, 8)),
-    home=(0.0, -0.2, 0.0, -2.3, 0.0, 2.1, 0.785),
-    tcp_link="panda_grasptarget",
-    gripper_joints=("panda_finger_joint1", "panda_finger_joint2"),
-    arm_force=200.0,
-    description="Franka Emika Panda with its own hand (pybullet_data)",
-))
-UR5 = register_arm(ArmSpec(
-    name="ur5",
-    urdf="example-robot-data:example-robot-data/robots/ur_description/urdf/ur5_robot.urdf",
-    arm_joints=("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint",
-                "wrist_3_joint"),
-    home=(0.0, -1.9, 1.9, -1.57, -1.57, 0.0),
-    gripper_mount="tool0",
-    description="Universal Robots UR5 (example-robot-data) with the project's parallel gripper",
-))
