@@ -25,7 +25,7 @@ def _stick_pull_v3():
 
     The original pulls the hand to the goal; the handle trails it by 2-3 cm in y, and with the arm
     at its reach limit in x that leaves about one episode in ten just outside the 12 cm success
-    radius (measured: 179/200 seeds before, 99/100 after).
+    radius.
     """
     from metaworld.policies import SawyerStickPullV3Policy
 
@@ -45,7 +45,7 @@ def _box_close_v3():
 
     The original's first phase ("hand more than 1 cm from the lid in xy: go above it") also fires
     after the grasp: a lid held 1-2 cm off the fingers' centre makes the hand chase its own load, at
-    half grip, off to the workspace edge (all 7 of 50 failed seeds). Here a lifted lid near the
+    half grip, off to the workspace edge (how all its failures go). Here a lifted lid near the
     hand is carried, gripped, with its offset from the hand taken out of the target.
     """
     from metaworld.policies import SawyerBoxCloseV3Policy
@@ -89,7 +89,7 @@ def _soccer_v3():
 
     Meta-World's policy lowers the hand wherever it happens to be, then pushes the ball from its
     side: a hand that comes down on or next to the ball knocks it off, often past the goal's x, and
-    the policy pushes it on to the workspace edge (all 6 of 50 failed seeds). A flat finger only
+    the policy pushes it on to the workspace edge (how all its failures go). A flat finger only
     pushes the ball along its own normal (+y from behind, +-x from the side), and the ball then rolls
     on almost without friction, so a diagonal push cannot aim it. This policy lowers the open
     fingers around the ball, closes them, drags the ball to a point straight in front of the goal,
@@ -182,7 +182,7 @@ class MetaWorldExpert(ExpertPolicy):
     """The task's `SawyerXxxV3Policy` from `metaworld.policies.ENV_POLICY_MAP` (or its correction)."""
 
     name = "metaworld-scripted"
-    version = "2"  # 2: stick-pull, box-close and soccer corrected
+    version = "2"  # what each version changed: docs/expert-history.md
 
     def __init__(self, env_id: str) -> None:
         from metaworld.policies import ENV_POLICY_MAP

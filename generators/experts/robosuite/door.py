@@ -24,32 +24,24 @@ class DoorExpert(RobosuiteWaypointExpert):
     cylinder), the hand turns with the lever to the latch's end stop and pulls again.
     """
 
-    # 2: two-pad grippers rise before lining up over the lever, hover just above it, close in the
-    # sense nearer the hand's and lean away from the door.
-    # 3: a hand whose palm would press on the panel at that lean (Panda's) leans further, as far as
-    # its measured rigid geometry needs to clear the panel; the other arms are unchanged.
-    # 4: up to the grasp, two-pad hands aim at the lever turned back to at most `aim_turn`: a lever
-    # a fingertip pushes down springs back instead of being chased down; Jaco is unchanged.
-    version = "4"
+    version = "4"  # what each version changed: docs/expert-history.md
 
     turn_step = 0.25  # rad ahead on the lever's arc per step
     pull_step = 0.08  # rad ahead on the door's arc per step
     # Handle turn held while pulling. At 1.0 rad the latch still drags on the frame (a 3 N m pull
-    # opens the door 0.03 rad, measured with the handle clamped), from 1.3 rad it is clear; turning
+    # opens the door 0.03 rad with the handle clamped), from 1.3 rad it is clear; turning
     # that far upright, though, brings most wrists down onto the handle's base, so 1.0 comes first.
     unlocked_at = 1.0
     latch_clear = 1.3
-    # Lever turn (rad) the approach, descent and grasp follow. Aimed at the live handle, Sawyer's
-    # leading fingertip (the pads 1.5 cm off the lever's centre across it) landed on the lever and
-    # pushed it down, the hand chased it and the fingers closed on it turned 1.2-1.3 rad (seeds 13,
-    # 27), where it slipped out of the pads at its 1.57 rad end stop. Panda's fingers turn it 0.14 rad
-    # while closing on it: aimed at its rest (0) they closed on its top edge (4 of 44 opened). The
-    # other two-pad hands turn it at most 0.18 rad before the turn (seeds 0-49), so they keep the
-    # live aim; Jaco's closing fingers turn it up to -0.96 rad and it keeps the live aim too.
+    # Most lever turn (rad) the approach, descent and grasp aim at. Aimed at the live handle, a
+    # leading fingertip that lands on the lever pushes it down and the hand chases it to its 1.57 rad
+    # end stop, where it slips out of the pads; aimed at its rest (0), fingers that turn it while
+    # closing (Panda's, 0.14 rad) close on its top edge. The other two-pad hands turn it less than
+    # this before the turn; Jaco's closing fingers turn it further, so Jaco keeps the live aim.
     aim_turn = 0.3
     stuck_steps = 30  # pull steps without the door opening further before turning on
     hover_margin = 0.015  # m between the fingertips and the lever's top while lining up over it
-    curled_hover = 0.07  # m, pads over the lever for Jaco's curled fingers (version 1's approach)
+    curled_hover = 0.07  # m, pads over the lever for Jaco's curled fingers, which need no rise
     # Two-pad grippers pinch the lever with the hand leaned this far (rad) away from the door, about
     # the lever's length: upright, UR5e's forearm (6 cm radius, 22 cm above the pads at its wrist)
     # lands on the panel's top edge or rubs its face and the hand stops 4-5 cm above the lever. The

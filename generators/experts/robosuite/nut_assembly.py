@@ -13,18 +13,7 @@ class NutAssemblySquareExpert(StackExpert):
     """Pinch the square nut's handle (Jaco: a bar of its frame), lift it above the peg, square it up,
     lower it over, let go."""
 
-    # 2: grasp height clears the table for long fingertips, Jaco holds still while closing, the nut
-    # is levelled and turned to the quarter turn nearest the base, and lowered only while centred.
-    # 3: Jaco (a thumb facing two fingers) grips the frame's far bar, half opened, instead of the
-    # handle, and lowers keeping its integral push; the two-pad grippers are unchanged.
-    # 4: fingertips that swing down while closing (the Robotiq linkages) are cleared from the table
-    # for their closed depth, measured by closing them in a scratch copy of the sim; every arm lowers
-    # the nut keeping the integral push that held it over the peg (reset, IIWA's hand sagged 1.5 cm
-    # toward its base and set the nut on the peg's top).
-    # 5: Jaco grips a side bar of the frame, across from the nut's centre of mass, where every quarter
-    # turn within 90 degrees would leave the far bar, and the hand, beyond the peg's centre from the
-    # base (2 of those 16 seeds fitted, 14 now), and its carry ends on a longer stall (seeds 28, 33).
-    version = "5"
+    version = "5"  # what each version changed: docs/expert-history.md
 
     clearance = 0.03  # m between the nut's underside and the peg's top while carrying
     slide_depth = 0.04  # m of peg inside the nut when it is let go; it slides the rest itself
@@ -43,19 +32,18 @@ class NutAssemblySquareExpert(StackExpert):
     lower_align_tol = 0.003
     frame_bar_x = -0.03325  # the frame's far bar (opposite the handle) on the nut's x axis, 8.75 cm long
     # A side bar is gripped across from the nut's centre of mass, 1.1 cm from its centre toward the
-    # handle: at the bar's middle the nut's weight twisted it about the grip and it fell out early in
-    # the carry (5 of the 16 side-bar seeds). Outcomes are chaotic in this offset: 8, 11, 12.5, 14 and
-    # 17 mm fitted 10, 14, 10, 15 and 11 of those 16 seeds (the exact 10.96 mm, 11).
+    # handle: gripped at the bar's middle, the nut's weight twists it about the grip and it falls out
+    # early in the carry. Success is chaotic in this offset, so it is the centre of mass's, not a
+    # tuned value.
     side_grip_along = 0.011
     frame_opening = 0.06  # m between the pads when lowered over the 2.1 cm bar: the thumb over the hole
     # Lowering the nut held by the frame: at the peg the stretched Jaco arm holds its place with a
-    # large integral push (kept by every arm); reset, and with the action capped at 0.3, it sagged
-    # 1.2 cm back toward the base within 4 steps and set the nut on the peg's edge (13/50 fitted;
-    # kept, and moving at up to 0.6, 28/50).
+    # large integral push (kept by every arm, `keep_integral`); it needs up to 0.6 of the action to
+    # follow the nut down without sagging back toward the base onto the peg's edge.
     frame_lower_speed = 0.6
-    # The nut, turning about the hand while the carry starts, kept its distance to the peg from
-    # shrinking for 10 steps (seeds 28 and 33): the carry ended 30 cm short and the nut was let go
-    # beside the peg. A frame grip's carry ends on 40 such steps.
+    # A nut held by the frame turns about the hand while the carry starts, and its distance to the peg
+    # can stop shrinking for 10 steps or more: the default stall would end the carry far short and
+    # let the nut go beside the peg.
     frame_carry_stall_steps = 40
 
     def build_phases(self) -> list[Phase]:
@@ -72,8 +60,8 @@ class NutAssemblySquareExpert(StackExpert):
         self._grip_local = self.grip_point(nut, handle)
         self.grasp_rot = self.grasp_rotation(nut)
         # The tips' depth once closed, not only now: IIWA's swing 7 mm further down while closing,
-        # pressed on the table, and the fingers stalled open (5 of its 8 failures). A swing within
-        # `tip_swing_slack` is left to the live depth (Jaco's 1 mm: counted, Jaco fitted 21/50, not 28).
+        # press on the table, and the fingers stall open. A swing within `tip_swing_slack` (Jaco's
+        # 1 mm) is left to the live depth: cleared for it, Jaco's grip sits too high on the bar.
         closed = self.arm.closing_stroke_depth()
         swings = closed - self.arm.finger_depth_below_pads() > self.tip_swing_slack
         self.closed_tip_depth = closed if swings else 0.0
@@ -194,7 +182,7 @@ class NutAssemblySquareExpert(StackExpert):
         """Across the handle's width (the nut's y axis) from whichever side is nearer; on the frame,
         closing from the thumb in the hole out to the fingers along the line from the nut's centre
         through the grip point: across the far bar, 18 degrees off square to a side bar (gripped
-        1.1 cm off its middle; closing square to it fitted 9 of the 16 side-bar seeds, not 14)."""
+        1.1 cm off its middle, where closing square to the bar lets the nut twist out)."""
         if self.grips_frame():
             outward = self._grip_local / np.linalg.norm(self._grip_local)
             return self.arm.top_down_rotation(self.body_rot(nut) @ outward)
@@ -207,8 +195,7 @@ class NutAssemblySquareExpert(StackExpert):
         the base (its goal yaw is kept in `_frame_goal_yaw`).
 
         On the far side (the far bar turned to -90 degrees, the hand 3.3 cm beyond the peg's centre)
-        the stretched arm lost the nut in the carry or jammed it on the peg: 2 of those 16 seeds
-        fitted, against 26 of the other 34.
+        the stretched arm loses the nut in the carry or jams it on the peg.
         """
         x = self.body_rot(nut)[:, 0]
         yaw = float(np.arctan2(x[1], x[0]))

@@ -36,7 +36,7 @@ class StackExpert(RobosuiteWaypointExpert):
             return target
 
         # Pads 1 cm above the cube's centre: Jaco's three fingers then hold it through the carry
-        # (19/20 seeds, 0.5 to 2 cm all alike) where at the centre it slides out in a third of them.
+        # (anywhere from 0.5 to 2 cm holds alike), where at the centre it slides out.
         return self.grasp_phases(a, pad_dz=0.01, lift=0.1, lift_steps=20) + [
             Phase("carry", over_b(0.05), CLOSE, tol=0.01, max_steps=80, speed=0.5),
             Phase("place", over_b(0.003), CLOSE, tol=0.005, max_steps=40),
