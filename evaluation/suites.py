@@ -5,7 +5,7 @@ SUITES: dict[str, list[str]] = {
     "metaworld-basic": ["metaworld/sawyer/reach-v3", "metaworld/sawyer/push-v3", "metaworld/sawyer/pick-place-v3",
                         "metaworld/sawyer/drawer-open-v3", "metaworld/sawyer/door-open-v3"],
     "robosuite-lift": ["robosuite/*/Lift"],
-    "done-when": ["metaworld/sawyer/reach-v3", "robosuite/panda/Lift"],
+    "smoke": ["metaworld/sawyer/reach-v3", "robosuite/panda/Lift"],  # one quick env of two families
 }
 
 
