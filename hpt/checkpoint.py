@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import pickle
 import types
 import typing
 from dataclasses import fields, is_dataclass
@@ -24,6 +23,7 @@ from generators.dataset.atomic import atomic_path
 from hpt.config import ModelConfig
 from hpt.heads import head_class
 from hpt.normalizer import Normalizer
+from hpt.tensor_files import CheckpointMismatch, check_keys, torch_load_safely
 
 FORMAT = "hpt-farm-policy"
 FORMAT_VERSION = 1
@@ -169,6 +169,16 @@ def check_checkpoint(directory: str | os.PathLike) -> None:
     check_weights(directory)
 
 
+def check_weights_fit(module: torch.nn.Module, state: dict[str, torch.Tensor],
+                      directory: str | os.PathLike) -> None:
+    """Every tensor of `state` (read from `directory`) by name and shape against `module`, before
+    loading: load_state_dict reports a mis-shaped tensor as a bare RuntimeError."""
+    try:
+        check_keys(module.state_dict(), state, str(Path(directory) / WEIGHTS), "its config.json")
+    except CheckpointMismatch as exc:
+        raise CheckpointMismatch(f"{exc}; {damaged(directory)}") from None
+
+
 def read_weights(directory: str | os.PathLike) -> dict[str, torch.Tensor]:
     """Every tensor of model.safetensors, or ValueError naming the file."""
     check_weights(directory)
@@ -179,49 +189,11 @@ def read_weights(directory: str | os.PathLike) -> dict[str, torch.Tensor]:
         raise ValueError(f"{path}: not a readable safetensors file ({exc}); {damaged(directory)}") from None
 
 
-def torch_load_safely(path: str | os.PathLike, fix: str) -> Any:
-    """`path` read by torch's weights-only loader (tensors and plain containers, never other
-    objects); a crafted, truncated or foreign file raises ValueError naming it and `fix`."""
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as exc:
-        lines = str(exc).splitlines()
-        reason = next((line.strip() for line in lines if "nsupported" in line), "not a torch file")
-        raise ValueError(f"{path}: refused, it holds more than tensors and plain data ({reason}); "
-                         f"nothing in it was run; {fix}") from None
-    except (RuntimeError, EOFError, OSError) as exc:
-        first = (str(exc).splitlines() or [type(exc).__name__])[0][:200]
-        raise ValueError(f"{path}: unreadable (truncated or not a torch file: {first}); {fix}") from None
-
-
 def pick_device(device: str | torch.device | None) -> torch.device:
+    """`device`, or CUDA when present and CPU otherwise when None."""
     if device is None:
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     return torch.device(device)
-
-
-def load_checkpoint(directory: str | os.PathLike, device: str | torch.device | None = None,
-                    execution: Any = None, optimize: str | None = "trace"):
-    """The policy stored in `directory`, every tensor loaded strictly, in eval mode.
-
-    `execution`: None (the checkpoint's config.json `execution`), or an override (`replan:K`, `chunk`,
-    `ensemble` or an hpt.config.Execution).
-    `optimize`: "trace" (default), "compile" or None; see hpt.fast (eager remains the fallback)."""
-    from hpt.official import CheckpointMismatch, check_keys
-    from hpt.policy import Policy
-
-    config = read_config(directory)
-    policy = Policy(config, read_normalizers(directory), pretrained_encoder=False)
-    state = read_weights(directory)
-    try:  # shapes too, before loading: load_state_dict reports a mis-shaped tensor as a bare RuntimeError
-        check_keys(policy.state_dict(), state, str(Path(directory) / WEIGHTS), "its config.json")
-    except CheckpointMismatch as exc:
-        raise CheckpointMismatch(f"{exc}; {damaged(directory)}") from None
-    policy.load_state_dict(state, strict=False)
-    if execution is not None:
-        policy.set_execution(execution)
-    policy = policy.to(pick_device(device)).eval()
-    return policy.optimize(optimize)
 
 
 def load_train_state(directory: str | os.PathLike) -> dict[str, Any] | None:

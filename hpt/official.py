@@ -17,10 +17,12 @@ import numpy as np
 import torch
 import yaml
 
-from hpt.checkpoint import torch_load_safely
 from hpt.config import EmbodimentConfig, Execution, ModelConfig, TRUNK_SIZES
 from hpt.heads.mlp import MLPHeadConfig
 from hpt.normalizer import Normalizer
+from hpt.policy import Policy
+# CheckpointMismatch: the error strict loading raises, importable from here as before.
+from hpt.tensor_files import CheckpointMismatch, check_keys, torch_load_safely  # noqa: F401
 from hpt.trunk import Trunk
 
 TRUNK_FILE, MODEL_FILE, CONFIG_FILE = "trunk.pth", "model.pth", "config.yaml"
@@ -28,10 +30,6 @@ TRUNK_FILE, MODEL_FILE, CONFIG_FILE = "trunk.pth", "model.pth", "config.yaml"
 UNUSED_OFFICIAL = ("modalities_tokens.",)
 OFFICIAL_SECTIONS = ("network", "stem", "head", "dataset")
 OFFICIAL_IMAGE_SIZE = 224  # normalize_image_numpy resizes every frame to 224 x 224 before ResNet18 (7 x 7 = 49 tokens)
-
-
-class CheckpointMismatch(ValueError):
-    """A checkpoint's tensors do not match the module they are loaded into."""
 
 
 def is_official(path: str | os.PathLike) -> bool:
@@ -83,23 +81,6 @@ def strict_match(module: torch.nn.Module, state: dict[str, torch.Tensor], source
     """Load every tensor of `state` into `module`, or raise CheckpointMismatch listing what differs."""
     check_keys(module.state_dict(), state, source, "the trunk")
     module.load_state_dict(state, strict=True)
-
-
-def check_keys(expected: dict[str, torch.Tensor], state: dict[str, torch.Tensor], source: str, what: str) -> None:
-    """Raise CheckpointMismatch listing missing, unexpected and mis-shaped keys."""
-    missing = sorted(set(expected) - set(state))
-    unexpected = sorted(set(state) - set(expected))
-    shapes = [f"{k}: file {tuple(state[k].shape)} vs model {tuple(expected[k].shape)}"
-              for k in expected if k in state and tuple(state[k].shape) != tuple(expected[k].shape)]
-    if missing or unexpected or shapes:
-        parts = [f"{source} does not match {what}"]
-        if missing:
-            parts.append(f"missing {len(missing)} keys: {missing[:8]}")
-        if unexpected:
-            parts.append(f"unexpected {len(unexpected)} keys: {unexpected[:8]}")
-        if shapes:
-            parts.append(f"wrong shapes: {shapes[:8]}")
-        raise CheckpointMismatch("; ".join(parts))
 
 
 def _torch_load(path: Path) -> dict[str, torch.Tensor]:
@@ -242,8 +223,6 @@ def load_official_model(directory: str | os.PathLike, domain: str | None = None,
     It acts as the official `get_action`: a history of network.observation_horizon observations, a
     new chunk every network.action_horizon steps (1: every step, its first action), frames of any size
     resized to `image_size` (224) by cv2 before ResNet18, image and state tokens in stem.modalities order."""
-    from hpt.policy import Policy
-
     d = Path(directory)
     cfg = read_official_config(d)
     state = _torch_load(d / MODEL_FILE)

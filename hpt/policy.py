@@ -9,6 +9,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from hpt.checkpoint import (check_weights_fit, pick_device, read_config, read_normalizers, read_weights,
+                            save_checkpoint)
 from hpt.config import EmbodimentConfig, Execution, ModelConfig, parse_execution
 from hpt.encoders import build_encoder
 from hpt.heads import build_head, head_class, select_features
@@ -251,13 +253,22 @@ class Policy(nn.Module):
     # ---- files ---------------------------------------------------------------------------------
     def save(self, directory: str | os.PathLike, train_state: dict | None = None) -> None:
         """Write config.json, model.safetensors, normalizers.json (and train_state.pt) to `directory`."""
-        from hpt.checkpoint import save_checkpoint
-
         save_checkpoint(self, directory, train_state)
 
     @classmethod
-    def load(cls, directory: str | os.PathLike, device: str | torch.device | None = None, **options) -> "Policy":
-        """A policy from a checkpoint directory, in eval mode on `device` (CUDA when present if None)."""
-        from hpt.checkpoint import load_checkpoint
+    def load(cls, directory: str | os.PathLike, device: str | torch.device | None = None, execution: Any = None,
+             optimize: str | None = "trace") -> "Policy":
+        """The policy stored in checkpoint `directory`, every tensor loaded strictly, in eval mode on
+        `device` (CUDA when present if None).
 
-        return load_checkpoint(directory, device, **options)
+        `execution`: None (the checkpoint's config.json `execution`), or an override (`replan:K`, `chunk`,
+        `ensemble` or an hpt.config.Execution).
+        `optimize`: "trace" (default), "compile" or None; see hpt.fast (eager remains the fallback)."""
+        policy = cls(read_config(directory), read_normalizers(directory), pretrained_encoder=False)
+        state = read_weights(directory)
+        check_weights_fit(policy, state, directory)
+        policy.load_state_dict(state, strict=False)
+        if execution is not None:
+            policy.set_execution(execution)
+        policy = policy.to(pick_device(device)).eval()
+        return policy.optimize(optimize)

@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from hpt.checkpoint import torch_load_safely
+from hpt.tensor_files import torch_load_safely
 
 RESNET18_URL = "https://download.pytorch.org/models/resnet18-f37072fd.pth"
 RESNET18_FILE = "resnet18-f37072fd.pth"

@@ -21,8 +21,7 @@ from tqdm import tqdm
 from generators.dataset import read_manifest
 from generators.dataset.lock import OutputLock
 from hpt.augment import augment_batch, check_augment, default_augment
-from hpt.checkpoint import (CONFIG, TRAIN_STATE, check_checkpoint, load_checkpoint, load_train_state, pick_device,
-                            save_checkpoint)
+from hpt.checkpoint import CONFIG, TRAIN_STATE, check_checkpoint, load_train_state, pick_device, save_checkpoint
 from hpt.config import HEADS, ModelConfig
 from hpt.data import (DomainData, Mixture, check_same_embodiment, fit_normalizers, load_domain_data, open_dataset,
                       to_tensors, verify_training_data)
@@ -174,7 +173,7 @@ def prepare(cfg: TrainConfig, device: torch.device):
     """Datasets, policy (fresh, from --init, or resumed), optimiser and scheduler, first step."""
     resumed = load_train_state(cfg.out) if cfg.resume else None
     if resumed is not None:
-        policy = load_checkpoint(cfg.out, device, optimize=None)
+        policy = Policy.load(cfg.out, device, optimize=None)
         c = policy.config
         cfg.observation_horizon, cfg.action_horizon, cfg.encoder = c.observation_horizon, c.action_horizon, c.encoder
         cfg.augment = c.augment

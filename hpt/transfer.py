@@ -6,8 +6,8 @@ from pathlib import Path
 from typing import Any
 
 from hpt.checkpoint import CONFIG, WEIGHTS, check_checkpoint, read_config, read_weights
-from hpt.official import (CheckpointMismatch, check_keys, is_official, load_official_trunk, read_official_config,
-                          strict_match, trunk_dims, trunk_state)
+from hpt.official import is_official, load_official_trunk, read_official_config, strict_match, trunk_dims, trunk_state
+from hpt.tensor_files import CheckpointMismatch, check_keys
 
 
 def init_kind(path: str | os.PathLike) -> str:
