@@ -33,7 +33,7 @@ h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.6em}nav a{margin-right:1em}
 .box{overflow-x:auto;max-width:100%}
 table{border-collapse:collapse;margin:.6em 0;font-size:13px}
 td,th{border:1px solid #ccc;padding:3px 7px;text-align:right;white-space:nowrap}
-td.l,th.l,thead th:first-child,thead th:nth-child(2){text-align:left}
+td.l{text-align:left}thead th{text-align:center}
 table.sortable thead th{cursor:pointer;background:#f3f3f3;user-select:none}
 table.sortable thead th:hover{background:#e6e6e6}
 th.asc::after{content:" \\25B2";font-size:.7em}th.desc::after{content:" \\25BC";font-size:.7em}
@@ -64,8 +64,9 @@ rows.sort(function(a,b){var c=cmp(key(a.cells[col]),key(b.cells[col]));return as
 rows.forEach(function(r){tb.appendChild(r);});});}
 document.querySelectorAll('table.sortable').forEach(function(table){
 table.querySelectorAll('thead th').forEach(function(th,col){
-th.title='sort by '+th.textContent+' (click again to reverse)';
-th.addEventListener('click',function(){sort(table,col,th);});});});
+th.title='sort by '+th.textContent+' (click again to reverse)';th.tabIndex=0;
+th.addEventListener('click',function(){sort(table,col,th);});
+th.addEventListener('keydown',function(e){if(e.key==='Enter')sort(table,col,th);});});});
 })();"""
 
 

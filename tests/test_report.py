@@ -192,3 +192,18 @@ def test_pairs_of_policies_are_compared_per_suite_on_the_seeds_both_ran(farm_run
     page = (out / "report.html").read_text()
     summary = page[page.index('id="pairs"'):page.index("per-env comparisons")]
     assert summary.count("&minus;") == len(pairs) and summary.count("suite:") == len(pairs) * len(suites)
+
+
+def test_a_policy_alone_and_an_env_of_only_errors_render(tmp_path):
+    env = _env_ids()[0]
+    records = [EpisodeRecord(policy="expert", env=env, seed=k, episode=k, status=SIM_ERROR, success=None,
+                             episode_return=0.0, length=0, wall_time_s=0.1, worker="w0", error="segfault")
+               for k in range(3)]
+    settings = {"base_seed": 0, "max_steps": None, "image_size": 64, "render_images": False, "env_options": {},
+                "policies": {"expert": {"kind": "expert"}}}
+    with ResultsStore(tmp_path, settings) as store:
+        store.append_group(records)
+    page = write_report(tmp_path)["html"].read_text()
+    grid = page[page.index('id="env-grid"'):]
+    assert "n/a<small>" in grid and "background:#e4e4e4" in grid and "0/0 successes" in grid
+    assert "Paired comparisons" not in page and "segfault" in page
