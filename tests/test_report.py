@@ -62,6 +62,12 @@ def _env_ids() -> list[str]:
     return sorted(spec.id for spec in envs.all_specs())[:100]
 
 
+def _settings(policies: list[str]) -> dict:
+    """run.json's settings as `farm eval` writes them (the report reads only the records)."""
+    return {"base_seed": 1000000, "max_steps": None, "image_size": 64, "render_images": False,
+            "env_options": {}, "policies": {p: {"kind": "expert"} for p in policies}}
+
+
 def _farm_run(out: Path) -> list[str]:
     """A run directory as `farm eval` leaves it: records of every policy on each env, written by the
     results store, with sim errors, an in-sample episode and video links among them; returns the env ids."""
@@ -80,9 +86,7 @@ def _farm_run(out: Path) -> list[str]:
                     length=rng.randint(20, 200), wall_time_s=0.1, worker="w0", execution=execution,
                     video=video,
                     in_sample=(i, k) == (1, 0) if policy == "hpt-base" else False))
-    settings = {"base_seed": 1000000, "max_steps": None, "image_size": 64, "render_images": False,
-                "env_options": {}, "policies": {p: {"kind": "expert"} for p in POLICIES}}
-    with ResultsStore(out, settings) as store:
+    with ResultsStore(out, _settings(list(POLICIES))) as store:
         store.append_group(records)
     write_report(out)
     return ids
@@ -199,9 +203,7 @@ def test_a_policy_alone_and_an_env_of_only_errors_render(tmp_path):
     records = [EpisodeRecord(policy="expert", env=env, seed=k, episode=k, status=SIM_ERROR, success=None,
                              episode_return=0.0, length=0, wall_time_s=0.1, worker="w0", error="segfault")
                for k in range(3)]
-    settings = {"base_seed": 0, "max_steps": None, "image_size": 64, "render_images": False, "env_options": {},
-                "policies": {"expert": {"kind": "expert"}}}
-    with ResultsStore(tmp_path, settings) as store:
+    with ResultsStore(tmp_path, _settings(["expert"])) as store:
         store.append_group(records)
     page = write_report(tmp_path)["html"].read_text()
     grid = page[page.index('id="env-grid"'):]
