@@ -33,7 +33,7 @@ h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.6em}nav a{margin-right:1em}
 .box{overflow-x:auto;max-width:100%}
 table{border-collapse:collapse;margin:.6em 0;font-size:13px}
 td,th{border:1px solid #ccc;padding:3px 7px;text-align:right;white-space:nowrap}
-td.l{text-align:left}thead th{text-align:center}
+td.l{text-align:left}thead th{text-align:center;white-space:normal;max-width:10em;overflow-wrap:break-word}
 table.sortable thead th{cursor:pointer;background:#f3f3f3;user-select:none}
 table.sortable thead th:hover{background:#e6e6e6}
 th.asc::after{content:" \\25B2";font-size:.7em}th.desc::after{content:" \\25BC";font-size:.7em}
@@ -191,7 +191,7 @@ def suite_chart_svg(report: Report) -> str:
     for i, policy in enumerate(policies):
         lx, ly = left + (i % per_row) * (plot // per_row), 2 + 16 * (i // per_row)
         out.append(f'<rect x="{lx}" y="{ly}" width="10" height="10" fill="{_POLICY_COLOURS[i % 10]}"/>'
-                   f'<text x="{lx + 14}" y="{ly + 9}">{_esc(policy[:26])}</text>')
+                   f'<text x="{lx + 14}" y="{ly + 9}">{_esc(_shorten(policy, 22))}</text>')
     y = top
     for label, scope in groups:
         out.append(f'<text x="{left - 8}" y="{y + len(policies) * bar / 2 + 4}" text-anchor="end">'
@@ -203,6 +203,11 @@ def suite_chart_svg(report: Report) -> str:
             y += bar
         y += gap
     return "\n".join(out) + "</svg>"
+
+
+def _shorten(text: str, chars: int) -> str:
+    """`text` cut to fit `chars` characters (with an ellipsis), as a legend entry must."""
+    return text if len(text) <= chars else text[:chars - 1] + "\u2026"
 
 
 def _bar(row: RateRow, y: float, bar: int, x, colour: str) -> str:
