@@ -33,13 +33,16 @@ from generators.dataset import (
     DatasetError,
     FarmDataset,
     ShardFile,
+    clear_unfinished,
+    code_version,
     demo_keys,
-    git_sha,
     read_episode,
     read_manifest,
-    sha256_file,
+    recount,
+    save_manifest,
+    shard_env_args,
     utc_now,
-    write_json_atomic,
+    verified_shards,
 )
 from generators.dataset.lock import lock_outputs
 from generators.replay import STATE_ATOL, StateCheck, render_config, rerender_steps
@@ -230,8 +233,7 @@ class _RenderSource:
         ds = self.datasets[d]
         plan, shard = ds.plan, ds.todo[i]
         if self._writing is None:
-            env_args = {"env_name": plan.source.env_id, "type": ds.manifest["format"],
-                        "env_kwargs": plan.config}
+            env_args = shard_env_args(plan.source.env_id, plan.config)
             self._writing = [ShardFile(plan.out / shard["file"], env_args), 0]
             if self._bar is None:
                 self._open_bar(ds)
@@ -248,7 +250,7 @@ class _RenderSource:
         self._writing = None
         ds.manifest["shards"].append({**shard, "sha256": digest})
         _update_counts(ds.manifest, status="in_progress")
-        write_json_atomic(plan.out / MANIFEST, ds.manifest)
+        save_manifest(plan.out, ds.manifest)
         total = ds.rendered + ds.left
         if self.progress and not sys.stderr.isatty():  # a log gets a line per shard, not a bar
             rate = ds.rendered / max(time.perf_counter() - ds.start, 1e-9)
@@ -298,34 +300,22 @@ def _open_output(plan: RenderPlan) -> dict[str, Any]:
         if manifest.get("rendered_from") != origin or manifest.get("env_config") != plan.config:
             raise DatasetError(f"{plan.out}: holds a render of another dataset or with other settings; "
                                "use another --out or delete the directory")
-        good = []
-        for shard in manifest["shards"]:  # in order: the first bad one and all after it are redone
-            file = plan.out / shard["file"]
-            if not file.exists() or sha256_file(file) != shard["sha256"]:
-                break
-            good.append(shard)
-        manifest["shards"] = good
+        manifest["shards"] = verified_shards(plan.out, manifest["shards"])
     else:
         plan.out.mkdir(parents=True, exist_ok=True)
         manifest = {**source, "env_config": plan.config, "cameras": list(plan.config["cameras"]),
-                    "rendered_from": origin, "git_sha": git_sha(), "created": utc_now(), "shards": []}
-    for stale in plan.out.glob("*.tmp"):
-        stale.unlink()
+                    "rendered_from": origin, **code_version(), "created": utc_now(), "shards": []}
+    clear_unfinished(plan.out)
     (plan.out / STATS).unlink(missing_ok=True)
     _update_counts(manifest, status="in_progress")
-    write_json_atomic(path, manifest)
+    save_manifest(plan.out, manifest)
     return manifest
 
 
 def _update_counts(manifest: dict[str, Any], status: str) -> None:
-    shards = manifest["shards"]
-    manifest["counts"] = {"attempted": shards[-1]["attempts"][1] if shards else 0,
-                          "kept": sum(s["episodes"] for s in shards),
-                          "failed": sum(s["failed"] for s in shards)}
-    manifest["next_attempt"] = manifest["counts"]["attempted"]
+    recount(manifest)
     manifest["status"] = status
     manifest.pop("status_reason", None)
-    manifest["updated"] = utc_now()
 
 
 def _finish(plan: RenderPlan, manifest: dict[str, Any]) -> None:
@@ -334,7 +324,7 @@ def _finish(plan: RenderPlan, manifest: dict[str, Any]) -> None:
     _update_counts(manifest, status=plan.source.manifest["status"])
     if "status_reason" in plan.source.manifest:
         manifest["status_reason"] = plan.source.manifest["status_reason"]
-    write_json_atomic(plan.out / MANIFEST, manifest)
+    save_manifest(plan.out, manifest)
 
 
 def rerender_episode(env, seed: int, sim_states: np.ndarray, states: np.ndarray

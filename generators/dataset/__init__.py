@@ -25,9 +25,22 @@ from generators.dataset.errors import DatasetError
 from generators.dataset.hdf5 import demo_keys, read_episode
 from generators.dataset.layout import FORMAT, FORMAT_VERSION, IMAGE_SUFFIX, MANIFEST, SHARD_PATTERN, STATS
 from generators.dataset.lock import LOCK_FILE, OutputLock, OutputLockedError, lock_outputs, make_output_directory
-from generators.dataset.manifest import git_dirty, git_sha, read_json_file, read_manifest, sha256_file, utc_now
+from generators.dataset.manifest import (
+    clear_unfinished,
+    code_version,
+    git_dirty,
+    git_sha,
+    new_manifest,
+    read_json_file,
+    read_manifest,
+    recount,
+    save_manifest,
+    sha256_file,
+    utc_now,
+    verified_shards,
+)
 from generators.dataset.reader import FarmDataset
-from generators.dataset.shard import ShardFile
+from generators.dataset.shard import ShardFile, shard_env_args
 from generators.dataset.space import (
     NO_SPACE_ERRNOS,
     RESERVE_BYTES,
@@ -45,8 +58,9 @@ __all__ = [
     "FORMAT", "FORMAT_VERSION", "IMAGE_SUFFIX", "LOCK_FILE", "MANIFEST", "NO_SPACE_ERRNOS", "RESERVE_BYTES",
     "SHARD_PATTERN", "STATS", "STATS_ROWS_BYTES", "DatasetError", "DatasetReport", "DatasetWriter",
     "DiskFullError", "Episode", "FarmDataset", "OutputLock", "OutputLockedError", "ShardFile",
-    "check_free_space", "compute_stats", "demo_keys", "episode_bytes", "episode_problems", "find_datasets",
-    "free_bytes", "git_dirty", "git_sha", "lock_outputs", "make_output_directory", "no_space_error",
-    "read_episode", "read_json_file", "read_manifest", "sha256_file", "utc_now", "verify_dataset",
-    "verify_tree", "write_json_atomic",
+    "check_free_space", "clear_unfinished", "code_version", "compute_stats", "demo_keys", "episode_bytes", "episode_problems", "find_datasets",
+    "free_bytes", "git_dirty", "git_sha", "lock_outputs", "make_output_directory", "new_manifest",
+    "no_space_error", "read_episode", "read_json_file", "read_manifest", "recount", "save_manifest",
+    "sha256_file", "shard_env_args", "utc_now", "verified_shards", "verify_dataset", "verify_tree",
+    "write_json_atomic",
 ]

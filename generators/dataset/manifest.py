@@ -1,5 +1,6 @@
-"""Manifest rules: reading and checking a dataset's manifest.json, and the facts it records (code
-version, times, file digests)."""
+"""Manifest rules, for every command that writes or reads a dataset directory (`farm generate`,
+`farm render`, verify, training, export): what a new manifest holds, how its counts follow from its
+shard list, which listed shards a resumed run keeps, how it is saved, and how it is read and checked."""
 from __future__ import annotations
 
 import datetime as _dt
@@ -10,8 +11,9 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
+from generators.dataset.atomic import write_json_atomic
 from generators.dataset.errors import DatasetError
-from generators.dataset.layout import FORMAT, MANIFEST
+from generators.dataset.layout import FORMAT, FORMAT_VERSION, MANIFEST
 
 
 def git_sha() -> str:
@@ -46,6 +48,56 @@ def sha256_file(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def code_version() -> dict[str, Any]:
+    """What a manifest records of the code that writes the data: its git SHA and whether the working
+    tree had uncommitted changes."""
+    return {"git_sha": git_sha(), "git_dirty": git_dirty()}
+
+
+def new_manifest(**fields: Any) -> dict[str, Any]:
+    """The manifest of a dataset with no shard yet: the format, `fields` (env, config, generator,
+    seeds, ...), the code that writes it, zero counts."""
+    manifest = {"format": FORMAT, "format_version": FORMAT_VERSION, **fields, **code_version(),
+                "shards": [], "counts": {}, "next_attempt": 0, "created": utc_now()}
+    recount(manifest)
+    return manifest
+
+
+def recount(manifest: dict[str, Any]) -> None:
+    """Set `counts` and `next_attempt` from the shard list: a shard lists the attempt range it
+    covers (its kept episodes and its failures), and the ranges follow each other from attempt 0."""
+    shards = manifest["shards"]
+    manifest["counts"] = {"attempted": shards[-1]["attempts"][1] if shards else 0,
+                          "kept": sum(s["episodes"] for s in shards),
+                          "failed": sum(s["failed"] for s in shards)}
+    manifest["next_attempt"] = manifest["counts"]["attempted"]
+
+
+def verified_shards(directory: Path, shards: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The listed shards a resumed run keeps: those before the first one that is missing or whose
+    sha256 differs from the manifest's (everything from there on is written again, in order)."""
+    good = []
+    for shard in shards:
+        file = directory / shard["file"]
+        if not file.exists() or sha256_file(file) != shard["sha256"]:
+            break
+        good.append(shard)
+    return good
+
+
+def clear_unfinished(directory: Path) -> None:
+    """Delete the temporary files a run that was stopped left in `directory` (an open shard, a
+    manifest being replaced): nothing listed in the manifest is ever one of them."""
+    for tmp in directory.glob("*.tmp"):
+        tmp.unlink()
+
+
+def save_manifest(directory: Path, manifest: dict[str, Any]) -> None:
+    """Stamp `updated` and replace `directory`/manifest.json atomically."""
+    manifest["updated"] = utc_now()
+    write_json_atomic(directory / MANIFEST, manifest)
 
 
 # What a manifest must hold for the readers (verify, training, export, render) to use it.

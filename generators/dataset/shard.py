@@ -11,8 +11,14 @@ from generators.dataset.atomic import fsync_file, publish
 from generators.dataset.episode import Episode
 from generators.dataset.errors import DatasetError
 from generators.dataset.hdf5 import write_demo
+from generators.dataset.layout import FORMAT
 from generators.dataset.manifest import sha256_file
 from generators.dataset.space import RESERVE_BYTES, SpaceReservation, episode_bytes, no_space_error
+
+
+def shard_env_args(env_id: str, env_config: dict[str, Any]) -> dict[str, Any]:
+    """A shard's `data.attrs["env_args"]` (JSON), where robomimic-style readers look for the env."""
+    return {"env_name": env_id, "type": FORMAT, "env_kwargs": env_config}
 
 
 class ShardFile:

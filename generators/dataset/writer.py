@@ -10,10 +10,11 @@ import numpy as np
 from generators.dataset.atomic import write_json_atomic
 from generators.dataset.episode import Episode
 from generators.dataset.errors import DatasetError
-from generators.dataset.layout import FORMAT, FORMAT_VERSION, MANIFEST, SHARD_PATTERN, STATS
-from generators.dataset.manifest import git_dirty, git_sha, read_manifest, sha256_file, utc_now
+from generators.dataset.layout import MANIFEST, SHARD_PATTERN, STATS
+from generators.dataset.manifest import (clear_unfinished, new_manifest, read_manifest, recount, save_manifest,
+                                         verified_shards)
 from generators.dataset.reader import FarmDataset
-from generators.dataset.shard import ShardFile
+from generators.dataset.shard import ShardFile, shard_env_args
 from generators.dataset.stats import compute_stats
 
 # stats.json is computed from the state and action rows the writer committed itself while they take
@@ -75,12 +76,11 @@ class DatasetWriter:
         if self.manifest["counts"]["kept"] == 0:
             self._rows = []
         self._rows_bytes = 0
-        self.env_args = {"env_name": env_id, "type": FORMAT, "env_kwargs": env_config}
+        self.env_args = shard_env_args(env_id, env_config)
 
     # ---- opening / resuming ----------------------------------------------------------------------
     def _open(self, settings, embodiment, instruction, target, max_attempts) -> dict[str, Any]:
-        for tmp in self.directory.glob("*.tmp"):
-            tmp.unlink()
+        clear_unfinished(self.directory)
         path = self.directory / MANIFEST
         if path.exists():
             manifest = read_manifest(self.directory)
@@ -92,50 +92,25 @@ class DatasetWriter:
                     )
             self._drop_bad_shards(manifest)
         else:
-            manifest = {
-                "format": FORMAT,
-                "format_version": FORMAT_VERSION,
-                **settings,
-                "embodiment": embodiment,
-                "instruction": instruction,
-                "git_sha": git_sha(),
-                "git_dirty": git_dirty(),
-                "shards": [],
-                "counts": {"attempted": 0, "kept": 0, "failed": 0},
-                "next_attempt": 0,
-                "created": utc_now(),
-            }
+            manifest = new_manifest(**settings, embodiment=embodiment, instruction=instruction)
         manifest["target_episodes"] = target
         manifest["max_attempts"] = max_attempts
         manifest["status"] = "complete" if self._is_done(manifest) else "in_progress"
-        manifest["updated"] = utc_now()
-        write_json_atomic(path, manifest)
+        save_manifest(self.directory, manifest)
         return manifest
 
     def _drop_bad_shards(self, manifest: dict[str, Any]) -> None:
-        good = []
-        for shard in manifest["shards"]:
-            file = self.directory / shard["file"]
-            if file.exists() and sha256_file(file) == shard["sha256"]:
-                good.append(shard)
-                continue
-            # Everything from the first bad shard on is re-generated, keeping attempt order intact.
-            self.repaired.append(shard["file"])
-            break
+        # Everything from the first bad shard on is re-generated, keeping attempt order intact.
+        good = verified_shards(self.directory, manifest["shards"])
         dropped = manifest["shards"][len(good):]
+        if not dropped:
+            return
+        self.repaired = [shard["file"] for shard in dropped]
         for shard in dropped:
-            if shard["file"] not in self.repaired:
-                self.repaired.append(shard["file"])
             (self.directory / shard["file"]).unlink(missing_ok=True)
-        if dropped:
-            manifest["shards"] = good
-            manifest["next_attempt"] = good[-1]["attempts"][1] if good else 0
-            manifest["counts"] = {
-                "attempted": sum(s["attempts"][1] - s["attempts"][0] for s in good),
-                "kept": sum(s["episodes"] for s in good),
-                "failed": sum(s["failed"] for s in good),
-            }
-            (self.directory / STATS).unlink(missing_ok=True)
+        manifest["shards"] = good
+        recount(manifest)
+        (self.directory / STATS).unlink(missing_ok=True)
 
     # ---- progress ------------------------------------------------------------------------------
     @staticmethod
@@ -230,13 +205,9 @@ class DatasetWriter:
             m["shards"][-1]["failed"] += self._buffer_failed
         else:
             return  # failures before any shard are simply re-attempted on resume
-        m["counts"]["kept"] += len(self._buffer)
-        m["counts"]["failed"] += self._buffer_failed
-        m["counts"]["attempted"] = self._next_commit
-        m["next_attempt"] = self._next_commit
-        m["updated"] = utc_now()
+        recount(m)
         self._buffer, self._buffer_failed = [], 0
-        write_json_atomic(self.directory / MANIFEST, m)
+        save_manifest(self.directory, m)
 
     def finish(self) -> dict[str, Any]:
         """Flush, write stats.json and set the final status (complete only if the target was met)."""
@@ -256,6 +227,5 @@ class DatasetWriter:
             )
         else:
             m["status"] = "in_progress"
-        m["updated"] = utc_now()
-        write_json_atomic(self.directory / MANIFEST, m)
+        save_manifest(self.directory, m)
         return m
