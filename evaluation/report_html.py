@@ -41,8 +41,8 @@ tr.group th{background:#fafafa;text-align:left;font-weight:600;border-top:2px so
 td.c{text-align:center;min-width:6.5em}td.c small{color:#333;font-size:.78em;margin-left:.35em}
 td.ins{outline:2px dashed #333;outline-offset:-3px}td.vid{white-space:normal;text-align:left}
 .legend{display:flex;align-items:center;gap:.4em 1.2em;font-size:12px;color:#444;flex-wrap:wrap}
-.legend>span{white-space:nowrap}.ramp{display:inline-block;vertical-align:middle}
-.ramp{width:160px;height:12px;border:1px solid #aaa}
+.legend>span{white-space:nowrap}
+.ramp{display:inline-block;vertical-align:middle;width:160px;height:12px;border:1px solid #aaa}
 .swatch{display:inline-block;width:14px;height:12px;border:1px solid #aaa;vertical-align:middle}
 .err{color:#a00}.note{color:#555;font-size:13px}summary{cursor:pointer;color:#225}
 caption{caption-side:bottom;text-align:left;color:#555;padding:3px 0;font-size:12px}
@@ -135,10 +135,13 @@ def _rate_cell(row: RateRow | None, what: str) -> str:
     ci = f"{_pct(row.ci_low, 0)}&ndash;{_pct(row.ci_high, 0)}"
     text = f"{_pct(row.rate, 0)}<small>{ci}</small>"
     errors = row.sim_errors + row.server_errors
-    hover = (f"{what}: {row.successes}/{row.episodes} successes = {_pct(row.rate)}%, 95% CI "
-             f"{_pct(row.ci_low)}-{_pct(row.ci_high)}; mean length {row.mean_length:.1f}")
-    if row.envs > 1:
-        hover += f"; mean of {row.envs} envs' rates"
+    ci_text = f"95% CI {_pct(row.ci_low)}-{_pct(row.ci_high)}"
+    if row.envs > 1:  # a suite's mean: its CI is Wilson's on the pooled episodes
+        hover = (f"{what}: mean of {row.envs} envs' rates {_pct(row.rate)}%, {ci_text} on the pooled "
+                 f"{row.successes}/{row.episodes} successes")
+    else:
+        hover = f"{what}: {row.successes}/{row.episodes} successes = {_pct(row.rate)}%, {ci_text}"
+    hover += f"; mean length {row.mean_length:.1f}"
     if errors:
         text += " !"
         hover += f"; {row.sim_errors} sim error(s), {row.server_errors} server error(s) excluded"
