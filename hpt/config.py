@@ -4,7 +4,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-from hpt.heads import HEADS, HeadConfig, head_class, head_config  # noqa: F401 (HEADS: the --head choices)
+from hpt.heads import HeadConfig, head_class, head_config
 from hpt.heads.registry import upgrade_flat_head
 
 # (embed_dim, num_blocks, num_heads), as published for hpt-small/base/large/xlarge/huge.

@@ -22,16 +22,16 @@ from generators.dataset import read_manifest
 from generators.dataset.lock import OutputLock
 from hpt.augment import augment_batch, check_augment, default_augment
 from hpt.checkpoint import CONFIG, TRAIN_STATE, check_checkpoint, load_train_state, pick_device, save_checkpoint
-from hpt.config import HEADS, ModelConfig
+from hpt.config import ModelConfig
 from hpt.data import (DomainData, Mixture, check_same_embodiment, fit_normalizers, load_domain_data, open_dataset,
                       to_tensors, verify_training_data)
 from hpt.encoders import ENCODERS, build_encoder
+from hpt.heads import HEADS
 from hpt.plots import plot_losses
 from hpt.policy import Policy
 from hpt.provenance import read_training_record, training_record
+from hpt.train_log import METRICS, TrainingLog, check_loggers
 from hpt.transfer import check_init, init_trunk_dims, load_init
-
-METRICS = "metrics.jsonl"
 
 
 @dataclass
@@ -67,6 +67,9 @@ class TrainConfig:
     progress: bool = True
     threads: int | None = None  # torch CPU threads; None: hpt.train.default_threads()
     augment: str | None = None  # hpt.augment.AUGMENTS; None: shift for a trainable encoder, else none
+    tensorboard: bool = True  # event files in `out` (hpt.train_log)
+    wandb: bool = False  # a Weights & Biases run (needs the wandb package)
+    wandb_project: str = "hpt-farm"
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -78,6 +81,7 @@ def check_inputs(cfg: TrainConfig) -> None:
         open_dataset(d)
     if cfg.steps <= 0 or cfg.batch_size <= 0:
         raise ValueError(f"--steps ({cfg.steps}) and --batch-size ({cfg.batch_size}) must be positive")
+    check_loggers(cfg.tensorboard, cfg.wandb)
     if cfg.head not in HEADS:
         raise ValueError(f"unknown --head {cfg.head!r}; choose one of {', '.join(HEADS)}")
     if cfg.encoder != "none" and cfg.encoder not in ENCODERS:
@@ -233,7 +237,7 @@ def _train(cfg: TrainConfig) -> dict[str, Any]:
     bar = tqdm(total=cfg.steps, initial=step, desc="farm train", disable=not cfg.progress, dynamic_ncols=True)
     rate = None
     shifts = torch.Generator().manual_seed(cfg.seed + step)
-    with open(out / METRICS, "a") as log:
+    with TrainingLog(out, asdict(cfg), cfg.tensorboard, cfg.wandb, cfg.wandb_project) as log:
         while step < cfg.steps:
             t0 = time.perf_counter()
             data, rows = mixture.sample()
@@ -254,11 +258,12 @@ def _train(cfg: TrainConfig) -> dict[str, Any]:
             if step % cfg.val_every == 0 or step == cfg.steps:
                 record["val"] = validate(policy, datasets, cfg, device)
             history.append(record)
-            log.write(json.dumps(record) + "\n")
+            log.write(record)
             bar.set_postfix(loss=f"{record['loss']:.4f}", samples_s=f"{rate:.0f}")
             bar.update(1)
             if step % cfg.save_every == 0 or step == cfg.steps:
                 save(policy, cfg, opt, sched, step, history, trained_on)
+                log.flush()
     bar.close()
     losses = [h["loss"] for h in history]
     k = max(1, min(10, len(losses) // 5))

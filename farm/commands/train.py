@@ -43,6 +43,11 @@ def add_arguments(parser) -> None:
                    help="training image augmentation: shift = random 4 px shift per sample and camera "
                         "(default: shift with a trainable encoder such as cnn, none otherwise)")
     p.add_argument("--resume", action="store_true", help="continue --out from its train_state.pt")
+    p.add_argument("--no-tensorboard", action="store_true",
+                   help="no TensorBoard event files (default: written in --out; `tensorboard --logdir CKPT`)")
+    p.add_argument("--wandb", action="store_true",
+                   help="also log to Weights & Biases (needs `pip install wandb`; WANDB_MODE=offline works)")
+    p.add_argument("--wandb-project", default="hpt-farm", metavar="NAME", help="W&B project (default hpt-farm)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--export-trunk", metavar="DIR", help="also write the trained trunk as an official trunk.pth + config.yaml")
 
@@ -60,6 +65,7 @@ def run(args) -> int:
         encoder_weights=args.encoder_weights, pooling=args.pooling, observation_horizon=args.obs_horizon,
         action_horizon=args.action_horizon, num_blocks=args.num_blocks, resume=args.resume,
         progress=not args.no_progress, threads=args.threads, augment=args.augment,
+        tensorboard=not args.no_tensorboard, wandb=args.wandb, wandb_project=args.wandb_project,
     )
     summary = train(cfg)
     if args.export_trunk:
