@@ -23,9 +23,9 @@ RUNTIME_ENV_VARS: dict[str, str] = {
     "PYTHONWARNINGS": "ignore::DeprecationWarning",
 }
 
-# Simulator actors: Ray restarts a dead one (its in-flight episode is re-run by the driver with the
-# same seed, so Ray must not retry tasks on its own and duplicate work). Generation's WorkerPool
-# replaces dead workers itself and sets max_restarts=0.
+# Simulator actors: a dead one is restarted (by Ray, or by cluster.pool's REPLACE policy, which then
+# sets max_restarts=0) and the driver re-runs its jobs with the same seeds, so Ray must not retry
+# tasks on its own and duplicate work.
 ACTOR_DEFAULTS: dict[str, Any] = {
     "num_cpus": 1,
     "max_restarts": -1,
@@ -36,16 +36,13 @@ ACTOR_DEFAULTS: dict[str, Any] = {
 # --system-config ...`). Results up to 8 MiB come back inline in the call's reply instead of through
 # the shared-memory object store: a batch of state-only episodes is 0.2-2 MB, above Ray's 100 KB
 # default, and putting it through the store costs the raylet and the worker a few ms of CPU per
-# call. In a one-off A/B of 12 runs each (2 workers, reach-v3, 2-core machine) the CPU the workers and
-# Ray's processes spent outside the episodes fell from 5.3% to 3.9% of the episodes' own (medians).
+# call (docs/cluster.md, "Results inline", has the measurement).
 #
 # Workers run at the driver's priority (worker_niceness 0: no increment over the niceness they
 # inherit) instead of Ray's default +15, at which any ordinary process in the same session or
-# container (a training job, a compile, a second farm command) takes the cores from them. With one
-# busy nice-0 process beside it, 2 workers on 2 cores made 26-29 episodes/s at +15 and 35-50 at 0
-# (reach-v3, benchmarks/worker_priority.py, two runs: 1.48x and 1.73x); on an idle machine the two
-# were the same within the machine's drift (60-71 episodes/s either way). To run the whole farm at
-# a lower priority, start the command with `nice`: its workers inherit that.
+# container (a training job, a compile, a second farm command) takes the cores from them
+# (benchmarks/worker_priority.py measures it; docs/cluster.md has the figures). To run the whole farm
+# at a lower priority, start the command with `nice`: its workers inherit that.
 LOCAL_SYSTEM_CONFIG: dict[str, Any] = {"max_direct_call_object_size": 8 * 2**20, "worker_niceness": 0}
 
 
@@ -69,6 +66,8 @@ def connect(address: str | None = None, num_cpus: int | None = None, **init_kwar
     address = address or os.environ.get("RAY_ADDRESS") or None
     if address:
         check_reachable(address)  # a malformed or dead address fails here, whatever this process holds
+        if not ray.is_initialized():
+            check_gcs_answers(address)
     if ray.is_initialized():
         current = ray.get_runtime_context().gcs_address
         # (a ray:// client address names the client server, not the GCS: it cannot be compared)
@@ -174,14 +173,71 @@ def check_reachable(address: str, timeout_s: float = 5.0) -> None:
         ) from None
 
 
+def check_gcs_answers(address: str, timeout_s: float = 5.0) -> None:
+    """Fail within seconds when `host:port` accepts connections but no Ray GCS answers there.
+
+    Without this, ray.init retries such an address for as long as it is left (a dashboard or client
+    port given by mistake, another service, a GCS that is still starting). A `ray://` address names
+    Ray's client server, which is checked by the client itself, and "auto" is resolved by Ray."""
+    if address == "auto" or "://" in address:
+        return
+    try:
+        from ray._raylet import InnerGcsClient
+        from ray.exceptions import RpcError
+    except ImportError:  # another Ray build: ray.init's own checks remain
+        return
+    try:
+        InnerGcsClient.standalone(address, None, int(timeout_s * 1000))
+    except RpcError as exc:
+        raise ConnectionError(
+            f"{address!r} accepts connections but no Ray GCS answered there ({exc}); pass the head's GCS "
+            "address (`ray start --head --port PORT` prints it: HEAD_IP:PORT, not the dashboard or client "
+            "port), or omit --address to use a local Ray"
+        ) from None
+    except Exception:  # e.g. a refused token: ray.init reports it with its fix
+        return
+
+
 def shutdown() -> None:
     """Disconnect this process from Ray: a local instance that `connect` started stops with it, a
     cluster joined by address keeps running. Callers that may run inside someone else's Ray session
-    decide whether to call this (see generators.scheduling.ray_session)."""
+    decide whether to call this (see ray_session)."""
     import ray
 
     if ray.is_initialized():
         ray.shutdown()
+
+
+@contextlib.contextmanager
+def ray_session(address: str | None, workers: int) -> Iterator[None]:
+    """Connect to Ray (a local one with a CPU per worker, unless `address` or $RAY_ADDRESS names a
+    cluster); shut down on exit only what this call started."""
+    import ray
+
+    owned = not ray.is_initialized()
+    remote = address or os.environ.get("RAY_ADDRESS")
+    connect(address, num_cpus=None if remote else max(workers, os.cpu_count() or 1))
+    try:
+        yield
+    finally:
+        if owned:
+            shutdown()
+
+
+def simulator_pool(worker_cls: type, size: int, *, restart: str | None = None, render_threads: int | None = None,
+                   worker_kwargs: dict[str, Any] | None = None, concurrency_groups: dict[str, int] | None = None,
+                   **overrides: Any):
+    """An ActorPool of `size` simulator workers with the farm's resource defaults: actor_options(**overrides)
+    and `render_threads` llvmpipe threads each (default: the cores shared among the workers)."""
+    import ray
+
+    from cluster.pool import REPLACE, ActorPool
+
+    threads = render_threads if render_threads is not None else \
+        render_threads_per_worker(size, ray.cluster_resources().get("CPU", 1))
+    kwargs = {**(worker_kwargs or {}), "render_threads": threads}
+    return ActorPool(worker_cls, size, kwargs=kwargs, restart=restart or REPLACE, options=actor_options(**overrides),
+                     concurrency_groups=concurrency_groups)
 
 
 def actor_options(**overrides: Any) -> dict[str, Any]:
