@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from envs.seeds import EVALUATION_SEED_BASE, VALIDATION_SEED_BASE
-from evaluation.policies import CHECKPOINT, PolicyRef, check_policy_fits, parse_policy
+from evaluation.policies import PolicyRef, check_policy_fits, parse_policy
 from evaluation.records import EpisodeKey
 from evaluation.suites import expand_suites
 from evaluation.tasks import EpisodeTask
@@ -46,7 +46,7 @@ class EvalConfig:
 
     def validate(self) -> None:
         if not self.policies:
-            raise ValueError("no --policy given; use expert, random or a checkpoint directory")
+            raise ValueError("no --policy given; use expert, random, a checkpoint directory or pkg.module:factory")
         if not self.envs and not self.suites:
             raise ValueError("no --env or --suite given (farm envs lists the ids)")
         for name, value, low in (("--episodes", self.episodes, 1), ("--videos", self.videos, 0),
@@ -140,7 +140,7 @@ def check_training_seeds(config: EvalConfig, policies: list[PolicyRef],
     unknown: set[str] = set()
     clashes: list[str] = []
     for policy in policies:
-        if policy.kind != CHECKPOINT:
+        if not policy.policy_kind.has_training_seeds:
             continue
         seen = training_seeds(policy.path)
         if seen is None:
@@ -172,15 +172,15 @@ def _note(text: str) -> None:
 
 
 def env_config(config: EvalConfig, policy: PolicyRef, env_spec) -> dict[str, Any]:
-    """envs.make overrides: a checkpoint sees the cameras and image size it was trained with."""
+    """envs.make overrides: a policy sees the cameras and image size it reads (a checkpoint: those it was
+    trained with)."""
     out: dict[str, Any] = {"image_size": config.image_size, "render_images": config.render_images,
                            "cameras": None, **config.env_options}
     if config.max_steps is not None:
         out["max_episode_steps"] = config.max_steps
-    if policy.kind == CHECKPOINT:
-        cameras, size = policy.image_config(env_spec.embodiment.domain)
-        if cameras:
-            out.update(render_images=True, cameras=cameras, image_size=int(size or config.image_size))
+    cameras, size = policy.image_config(env_spec.embodiment.domain)
+    if cameras:
+        out.update(render_images=True, cameras=cameras, image_size=int(size or config.image_size))
     return out
 
 

@@ -1,37 +1,32 @@
-"""PolicyServer: one Ray actor per checkpoint that batches the steps of every env running it.
+"""PolicyServer: one Ray actor per served policy (a checkpoint, an entry point) that batches the steps of
+every env running it.
 
 Simulator workers call `act(slot, domain, obs)` once per step. The server holds each request until
 every episode currently running this policy on that embodiment has asked (or `max_wait_s` passed,
-so a slow or dead env never stalls the rest), then runs one forward pass for the whole batch.
-An env whose episode ends leaves the batch at once and the next one joins when it begins.
+so a slow or dead env never stalls the rest), then calls the policy kind's adapter once for the whole
+batch (`adapter.act(obs, episodes)`). An env whose episode ends leaves the batch at once and the next
+one joins when it begins (`adapter.reset(episodes)`).
 """
 from __future__ import annotations
 
 import asyncio
 import os
 import socket
-import tempfile
 from collections import defaultdict
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-
 class PolicyServer:
     """Async actor body; create with `policy_server_actor(...)`."""
 
-    def __init__(self, files: dict[str, bytes], device: str | None = None, max_wait_s: float = 0.02,
+    def __init__(self, payload: Any, kind: str = "checkpoint", device: str | None = None, max_wait_s: float = 0.02,
                  execution: str | None = None):
-        from hpt.policy import Policy  # by module, as in evaluation.policies
+        from evaluation.policies import policy_kind
 
-        # The checkpoint travels as bytes through the object store (put once), so workers on other
-        # nodes need no shared filesystem.
-        self._dir = tempfile.mkdtemp(prefix="farm-ckpt-")
-        for name, data in files.items():
-            (Path(self._dir) / name).write_bytes(data)
-        self.policy = Policy.load(self._dir, device=device, execution=execution)  # None: its config.json's
+        self.adapter = policy_kind(kind).load_adapter(payload, device=device, execution=execution)
         self.max_wait_s = max_wait_s
+        self._episodes: dict[int, dict[str, Any]] = {}  # slot -> the episode it runs (what reset was told)
         self._active: dict[str, set[int]] = defaultdict(set)
         self._pending: dict[str, list[tuple[int, dict, asyncio.Future]]] = defaultdict(list)
         self._timers: dict[str, asyncio.TimerHandle] = {}
@@ -42,9 +37,10 @@ class PolicyServer:
         """Where this server runs (host:pid), once its checkpoint is loaded."""
         return f"{socket.gethostname()}:{os.getpid()}"
 
-    async def begin(self, slot: int, domain: str) -> None:
-        """An episode starts in env `slot`: clear that slot's history and count it in the batch."""
-        self.policy.reset(slots=[slot])
+    async def begin(self, slot: int, domain: str, episode: dict[str, Any] | None = None) -> None:
+        """An episode starts in env `slot`: reset the policy for it and count it in the batch."""
+        self._episodes[slot] = {**(episode or {}), "slot": slot, "domain": domain}
+        self.adapter.reset([self._episodes[slot]])
         self._active[domain].add(slot)
 
     async def end(self, slot: int, domain: str) -> None:
@@ -77,9 +73,9 @@ class PolicyServer:
         batch, self._pending[domain] = self._pending[domain], []
         if not batch:
             return
-        slots = [s for s, _, _ in batch]
+        episodes = [self._episodes.get(s) or {"slot": s, "domain": domain} for s, _, _ in batch]
         try:
-            actions = np.asarray(self.policy.act(stack_observations([o for _, o, _ in batch]), domain, slots=slots))
+            actions = np.asarray(self.adapter.act(stack_observations([o for _, o, _ in batch]), episodes))
             if actions.ndim != 2 or actions.shape[0] != len(batch):
                 raise ValueError(f"policy returned actions of shape {actions.shape} for a batch of {len(batch)}")
         except Exception as exc:  # every env in the batch gets the policy's error as its own
@@ -95,14 +91,14 @@ class PolicyServer:
 def stack_observations(observations: list[dict[str, Any]]) -> dict[str, Any]:
     """Per-env observations -> hpt's batch: state (B, S) float32, images {cam: (B, H, W, 3) uint8}."""
     state = np.stack([np.asarray(o["state"], np.float32) for o in observations])
-    cams = observations[0].get("images", {})  # ServedActor sends exactly the checkpoint's cameras
+    cams = observations[0].get("images", {})  # ServedPolicyClient sends exactly the policy's cameras
     images = {c: np.stack([o["images"][c] for o in observations]) for c in cams}
     return {"state": state, "images": images}
 
 
-def policy_server_actor(files_ref, *, num_gpus: float = 0.0, device: str | None = None, max_wait_s: float = 0.02,
-                        execution: str | None = None):
-    """Start a PolicyServer; `num_gpus` may be fractional so several checkpoints share one GPU.
+def policy_server_actor(payload_ref, kind: str, *, num_gpus: float = 0.0, device: str | None = None,
+                        max_wait_s: float = 0.02, execution: str | None = None):
+    """Start a PolicyServer for a policy of `kind`; `num_gpus` may be fractional so several share one GPU.
 
     Ray does not restart it: the scheduler replaces a dead server itself (evaluation/servers.py), so
     it knows which episodes ran on which server and none is re-run twice for one death.
@@ -111,5 +107,5 @@ def policy_server_actor(files_ref, *, num_gpus: float = 0.0, device: str | None 
 
     cls = ray.remote(PolicyServer)
     return cls.options(num_cpus=0, num_gpus=num_gpus, max_concurrency=1000).remote(
-        files_ref, device=device, max_wait_s=max_wait_s, execution=execution
+        payload_ref, kind, device=device, max_wait_s=max_wait_s, execution=execution
     )

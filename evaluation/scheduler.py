@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from evaluation.plan import EvalConfig, EvalPlan, build_plan
-from evaluation.policies import EXPERT, RANDOM
+from evaluation.policies import policy_kind
 from evaluation.progress import CpuUsage, Progress
 from evaluation.records import SERVER_ERROR, SIM_ERROR, EpisodeRecord
 from evaluation.servers import PolicyServers
@@ -413,7 +413,7 @@ class _Run:
 
 def _batchable(task: EpisodeTask) -> bool:
     """Whether `task` may share a call: a short episode of a policy that runs in the worker."""
-    return task.policy_kind in (EXPERT, RANDOM) and not task.solo
+    return policy_kind(task.policy_kind).runs_in_worker and not task.solo
 
 
 def _take(queue: deque, env: str | None, waiting: set[str] = frozenset()) -> EpisodeTask | None:

@@ -1,4 +1,5 @@
-"""The policy servers of one run: one actor per checkpoint, replaced with the same checkpoint if it dies.
+"""The policy servers of one run: one actor per served policy (a checkpoint, an entry point), replaced
+with the same policy if it dies.
 
 A server that dies (killed, out of memory, its node lost), or that the scheduler kills because a
 worker waited on it longer than the step timeout, takes the steps of every episode it was serving
@@ -11,10 +12,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
-from evaluation.policies import CHECKPOINT, checkpoint_files
 
 START_TIMEOUT_S = 600.0  # loading a checkpoint (and its first GPU context) is slow but bounded
 
@@ -30,25 +29,25 @@ class _Server:
 
 
 class PolicyServers:
-    """Start, hand out and replace the policy servers of the checkpoints a plan evaluates."""
+    """Start, hand out and replace the policy servers of the served policies a plan evaluates."""
 
     def __init__(self, plan, batch_wait_s: float):
         self.plan, self.batch_wait_s = plan, batch_wait_s
-        self._files: dict[str, Any] = {}  # checkpoint bytes, put in the object store once per run
+        self._payloads: dict[str, Any] = {}  # what each server loads (checkpoint bytes), put in the object store once
         self._servers: dict[str, _Server] = {}
         self._names: dict[tuple[str, int], str] = {}  # (policy, generation) -> host:pid of that server
         self._killed: dict[tuple[str, int], str] = {}  # servers the scheduler killed itself, and why
         self.restarting: dict[Any, str] = {}  # ready() ref of a replacement -> its policy
 
     def start(self) -> None:
-        """One server per checkpoint the plan runs; returns when every one has loaded its checkpoint."""
+        """One server per served policy the plan runs; returns when every one has loaded its policy."""
         import ray
 
-        wanted = {t.policy for t in self.plan.tasks} & {p.name for p in self.plan.policies if p.kind == CHECKPOINT}
+        wanted = {t.policy for t in self.plan.tasks} & {p.name for p in self.plan.policies if not p.runs_in_worker}
         for name in sorted(wanted):
-            files = {f.name: f.read_bytes() for f in checkpoint_files(Path(self.plan.policy(name).path))}
-            self._files[name] = ray.put(files)
-        for name in self._files:  # after all are known: each gets its share of the GPUs
+            policy = self.plan.policy(name)
+            self._payloads[name] = ray.put(policy.policy_kind.server_payload(policy))
+        for name in self._payloads:  # after all are known: each gets its share of the GPUs
             self._servers[name] = _Server(self._new_actor(name), generation=0)
         refs = {name: s.actor.ready.remote() for name, s in self._servers.items()}
         for name, ref in refs.items():
@@ -59,9 +58,10 @@ class PolicyServers:
 
         from evaluation.policy_server import policy_server_actor
 
-        share = gpu_share(ray.cluster_resources().get("GPU", 0.0), len(self._files))
-        return policy_server_actor(self._files[name], num_gpus=share, device="cuda" if share else "cpu",
-                                   max_wait_s=self.batch_wait_s, execution=self.plan.policy(name).execution)
+        share = gpu_share(ray.cluster_resources().get("GPU", 0.0), len(self._payloads))
+        policy = self.plan.policy(name)
+        return policy_server_actor(self._payloads[name], policy.kind, num_gpus=share, device="cuda" if share else "cpu",
+                                   max_wait_s=self.batch_wait_s, execution=policy.execution)
 
     def _wait_ready(self, name: str, ref) -> str:
         import ray
@@ -69,12 +69,13 @@ class PolicyServers:
         try:
             return ray.get(ref, timeout=START_TIMEOUT_S)
         except (ray.exceptions.RayError, TimeoutError) as exc:
-            raise PolicyServerStartError(f"the policy server of checkpoint {name!r} did not start: "
+            raise PolicyServerStartError(f"the policy server of {name!r} did not start: "
                                          f"{type(exc).__name__}: {str(exc)[:300]}") from None
 
     # ---- during the run --------------------------------------------------------------------------
     def handle(self, policy: str) -> tuple[Any, int]:
-        """The server actor to hand with an episode of `policy` (None for expert/random) and its generation."""
+        """The server actor to hand with an episode of `policy` (None when it runs in the worker) and its
+        generation."""
         server = self._servers.get(policy)
         return (server.actor, server.generation) if server else (None, -1)
 

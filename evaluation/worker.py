@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import ray
 
-from evaluation.policies import EXPERT, RANDOM, ExpertActor, PolicyServerLost, RandomActor, ServedActor
+from evaluation.policies import PolicyServerLost, ServedPolicyClient, policy_kind
 from evaluation.records import OK, POLICY_ERROR, SERVER_ERROR, SIM_ERROR
 from evaluation.tasks import EpisodeTask
 from generators.dataset.video import encode_mp4, tile_cameras
@@ -95,7 +95,7 @@ class SimulatorWorker:
         try:
             self._enter("make")
             env = self._env(task.env, video_config(task) if task.video else task.env_config)
-            if task.policy_kind in (EXPERT, RANDOM):
+            if policy_kind(task.policy_kind).runs_in_worker:
                 self._policy(task, env, None)
             self._enter("reset")
             env.reset(seed=task.seed)
@@ -130,7 +130,7 @@ class SimulatorWorker:
     def run_episode(self, task: EpisodeTask, server=None) -> EpisodeOutcome:
         """Run `task` from env.reset(seed) to termination/truncation and say how it went.
 
-        `server` is the PolicyServer of a checkpoint policy (handed with each episode rather than to
+        `server` is the PolicyServer of a served policy (handed with each episode rather than to
         the constructor, so a restarted worker needs nothing that may have left the object store).
         """
         start, cpu = time.perf_counter(), time.process_time()
@@ -198,12 +198,11 @@ class SimulatorWorker:
             raise PolicyFailure(f"policy action rejected: {exc}") from None
 
     def _policy(self, task: EpisodeTask, env, server):
-        if task.policy_kind == RANDOM:
-            return RandomActor(env)
-        if task.policy_kind == EXPERT:
-            return ExpertActor(env, task.env)
+        kind = policy_kind(task.policy_kind)
+        if kind.runs_in_worker:
+            return kind.episode_policy(env, task.env)
         looks = task.env_config.get("render_images") and task.env_config.get("cameras")
-        return ServedActor(server, self.slot, env.unwrapped.embodiment.domain, cameras=looks or ())
+        return ServedPolicyClient(server, self.slot, env, task.env, cameras=looks or ())
 
     def _env(self, env_id: str, config: dict[str, Any]):
         import envs

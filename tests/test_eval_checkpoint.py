@@ -11,7 +11,7 @@ import torch
 import envs
 import envs._template.template as template
 from evaluation import EvalConfig, PolicyMismatch, build_plan, evaluate
-from evaluation.policies import checkpoint_files
+from evaluation.policy_kinds.checkpoint import checkpoint_files
 from evaluation.policy_server import PolicyServer
 from evaluation.records import OK
 from farm.cli import main as farm
@@ -113,7 +113,7 @@ def test_checkpoint_mismatches_fail_before_any_rollout(checkpoint, tmp_path, cle
 def test_a_lock_left_by_a_killed_train_does_not_change_the_checkpoint_identity(checkpoint, tmp_path):
     import shutil
 
-    from evaluation.policies import checkpoint_digest
+    from evaluation.policy_kinds.checkpoint import checkpoint_digest
     from generators.dataset.lock import LOCK_FILE
 
     copy = tmp_path / "ckpt"

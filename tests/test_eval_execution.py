@@ -11,7 +11,8 @@ import torch
 import envs
 import envs._template.template  # noqa: F401 (registers the template env)
 from evaluation import EvalConfig, build_plan, evaluate
-from evaluation.policies import checkpoint_files, parse_policy
+from evaluation.policies import parse_policy
+from evaluation.policy_kinds.checkpoint import checkpoint_files
 from evaluation.policy_server import PolicyServer
 from evaluation.records import OK
 from farm.cli import main as farm
@@ -44,8 +45,8 @@ def test_config_json_carries_the_default_execution(checkpoint):
 def test_the_policy_server_acts_in_the_mode_it_is_given(checkpoint):
     files = {f.name: f.read_bytes() for f in checkpoint_files(checkpoint)}
     server = PolicyServer(files, device="cpu", execution="replan:1")
-    assert server.policy.execution.label == "replan:1"
-    policy = server.policy
+    assert server.adapter.policy.execution.label == "replan:1"
+    policy = server.adapter.policy
     emb = envs.spec(ENV).embodiment
     states = np.random.default_rng(0).normal(size=(3, 1, emb.state_dim)).astype(np.float32)
     policy.reset()

@@ -4,12 +4,14 @@ from __future__ import annotations
 from envs.seeds import EVALUATION_SEED_BASE, GENERATION_SEED_BASE, VALIDATION_SEED_BASE
 
 NAME = "eval"
-HELP = "evaluate policies (checkpoint dirs, expert, random) on envs in parallel; writes records and a report"
+HELP = ("evaluate policies (checkpoint dirs, expert, random, pkg.module:factory) on envs in parallel; writes "
+        "records and a report")
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--policy", action="append", required=True, metavar="CKPT|expert|random",
-                        help="a checkpoint directory (farm train --out), 'expert' or 'random'; repeatable")
+    parser.add_argument("--policy", action="append", required=True, metavar="CKPT|expert|random|pkg.module:factory",
+                        help="a checkpoint directory (farm train --out), 'expert', 'random' or a Python entry point "
+                        "whose factory returns a batched reset/act policy (docs/evaluate.md); repeatable")
     parser.add_argument("--env", action="append", default=[], metavar="ID|GLOB", help="env id or glob; repeatable")
     parser.add_argument("--suite", action="append", default=[], metavar="NAME",
                         help="a named suite or a simulator name (all its envs); repeatable")
