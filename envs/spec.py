@@ -20,6 +20,15 @@ BASE_CONFIG: dict[str, Any] = {
 }
 
 
+def domain_name(sim: str, robot: str) -> str:
+    """The HPT domain of embodiment `<sim>/<robot>`: `<sim>_<robot>`, the name of its stems and head.
+
+    It is one name per embodiment because a sim name holds no '_' (EmbodimentSpec refuses one): the
+    first '_' of a domain ends the sim, so `a_b` + `c` and `a` + `b_c` cannot both exist.
+    """
+    return f"{sim}_{robot}"
+
+
 @dataclass(frozen=True)
 class EmbodimentSpec:
     """One robot in one simulator: it owns proprioception, action space and cameras.
@@ -44,6 +53,9 @@ class EmbodimentSpec:
             value = getattr(self, name)
             if not value or "/" in value or "__" in value:
                 raise ValueError(f"embodiment {name} {value!r} must be non-empty without '/' or '__'")
+        if "_" in self.sim:
+            raise ValueError(f"embodiment sim {self.sim!r} must not contain '_': the HPT domain <sim>_<robot> "
+                             f"ends the sim at its first '_'; use {self.sim.replace('_', '-')!r}")
         n = len(self.action_names)
         if len(self.action_low) != n or len(self.action_high) != n:
             raise ValueError(
@@ -67,8 +79,8 @@ class EmbodimentSpec:
 
     @property
     def domain(self) -> str:
-        """HPT domain name: `<sim>_<robot>`."""
-        return f"{self.sim}_{self.robot}"
+        """HPT domain name (domain_name): `<sim>_<robot>`."""
+        return domain_name(self.sim, self.robot)
 
     @property
     def state_dim(self) -> int:

@@ -16,6 +16,7 @@ import torch
 from generators.dataset import DatasetError, FarmDataset
 from generators.dataset.verify import REGENERATE, verify_dataset
 from hpt.config import EmbodimentConfig
+from hpt.domains import embodiment_domain
 from hpt.features import episode_features
 from hpt.normalizer import Normalizer, merge_stats
 
@@ -69,8 +70,8 @@ def shard_of(ds: FarmDataset, episode: int) -> Path:
 
 
 def domain_of(ds: FarmDataset) -> str:
-    emb = ds.embodiment
-    return emb.get("domain") or f"{emb['sim']}_{emb['robot']}"
+    """The HPT domain of a dataset's embodiment."""
+    return embodiment_domain(ds.embodiment)
 
 
 @dataclass

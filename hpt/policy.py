@@ -12,6 +12,7 @@ from torch import nn
 from hpt.checkpoint import (check_weights_fit, pick_device, read_config, read_normalizers, read_weights,
                             save_checkpoint)
 from hpt.config import EmbodimentConfig, Execution, ModelConfig, parse_execution
+from hpt.domains import resolve_domain
 from hpt.encoders import build_encoder
 from hpt.heads import build_head, head_class, select_features
 from hpt.normalizer import Normalizer
@@ -30,11 +31,6 @@ def init_weights(m: nn.Module) -> None:
     elif isinstance(m, nn.LayerNorm):
         nn.init.ones_(m.weight)
         nn.init.zeros_(m.bias)
-
-
-def domain_name(embodiment: str) -> str:
-    """Accepts a domain (`<sim>_<robot>`) or an embodiment name (`<sim>/<robot>`)."""
-    return embodiment.replace("/", "_")
 
 
 class Policy(nn.Module):
@@ -115,7 +111,7 @@ class Policy(nn.Module):
 
     def check_compatible(self, embodiment: str, state_dim: int, action_dim: int) -> str:
         """The domain of `embodiment`, or ValueError naming the env's and the checkpoint's side."""
-        domain = domain_name(embodiment)
+        domain = resolve_domain(embodiment)
         known = self.config.embodiments
         if domain not in known:
             raise ValueError(f"embodiment {embodiment!r} is unknown to this checkpoint, which knows {sorted(known)}")

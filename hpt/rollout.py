@@ -16,6 +16,8 @@ from typing import Any, Iterable
 import numpy as np
 import torch
 
+from hpt.domains import resolve_domain
+
 ENSEMBLE_DECAY = 0.01  # ACT's m in w_i = exp(-m * i)
 
 
@@ -46,7 +48,7 @@ class Rollouts:
 
 
 def _check_obs(policy, obs: dict[str, Any], embodiment: str) -> tuple[str, np.ndarray, list[np.ndarray]]:
-    domain = embodiment.replace("/", "_")
+    domain = resolve_domain(embodiment)
     known = policy.config.embodiments
     if domain not in known:
         raise ValueError(f"embodiment {embodiment!r} is unknown to this checkpoint, which knows {sorted(known)}")

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from envs.spec import domain_name
 from generators.dataset import DatasetWriter, Episode
 
 
@@ -12,7 +13,7 @@ def write_dataset(directory, sim="toy", robot="arm", task="reach", state_dim=6, 
     rng = np.random.default_rng(seed)
     w = np.random.default_rng(hash((sim, robot)) % 2**32).normal(size=(state_dim, action_dim)) / np.sqrt(state_dim)
     embodiment = {
-        "name": f"{sim}/{robot}", "domain": f"{sim}_{robot}", "sim": sim, "robot": robot, "robot_model": robot,
+        "name": f"{sim}/{robot}", "domain": domain_name(sim, robot), "sim": sim, "robot": robot, "robot_model": robot,
         "state_names": [f"s{i}" for i in range(state_dim)], "action_names": [f"a{i}" for i in range(action_dim)],
         "action_space_kind": "joint_delta", "action_low": [-3.0] * action_dim, "action_high": [3.0] * action_dim,
         "cameras": list(cameras), "control_hz": 10.0,

@@ -30,6 +30,9 @@ def _names(sim: str, robot: str) -> tuple[str, str]:
     for what, value in (("sim", sim), ("robot", robot)):
         if not _NAME_RE.match(value) or "__" in value:
             raise ValueError(f"{what} {value!r}: use lower-case letters, digits, '-' or '_' (no '/' or '__')")
+    if "_" in sim:  # as envs.spec.EmbodimentSpec refuses it, before any file is written
+        raise ValueError(f"sim {sim!r}: no '_' (the HPT domain <sim>_<robot> ends the sim at its first '_'); "
+                         f"use {sim.replace('_', '-')!r}")
     const = re.sub(r"\W", "_", robot).upper()
     camel = "".join(part.capitalize() for part in re.split(r"[-_]", robot))
     return const, camel
