@@ -62,7 +62,7 @@ def test_wandb_asked_for_but_missing_names_the_install(dataset, tmp_path, capsys
     assert not (out / "config.json").exists() and not (out / "metrics.jsonl").exists()
 
 
-def test_wandb_offline_run_logs_the_same_steps(dataset, tmp_path, monkeypatch):
+def test_wandb_offline_writes_a_run_under_out(dataset, tmp_path, monkeypatch):
     pytest.importorskip("wandb")
     monkeypatch.setenv("WANDB_MODE", "offline")
     out = tmp_path / "ck"
