@@ -121,3 +121,23 @@ def test_a_config_json_naming_an_unknown_head_or_setting_is_refused(tmp_path):
         path.write_text(json.dumps(config))
         with pytest.raises(ValueError, match=f"{path}: .*{says}".replace("[", r"\[").replace("]", r"\]")):
             read_config(tmp_path / "ck")
+
+
+def test_the_docs_example_head_trains_through_farm_train(tmp_path, clean_heads):
+    import re
+    from pathlib import Path
+
+    from farm.cli import main as farm
+    from test_hpt_helpers import write_dataset
+
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "train.md").read_text()
+    section = docs.split("## Adding a head", 1)[1]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    exec(compile(code, "docs/train.md", "exec"), {"__name__": "docs_example_head"})
+    data = write_dataset(tmp_path / "toy__arm__reach", episodes=2, steps=6, cameras=())
+    out = tmp_path / "ck"
+    assert farm(["train", "--data", str(data), "--out", str(out), "--steps", "2", "--head", "linear",
+                 "--num-blocks", "1", "--batch-size", "4", "--no-progress", "--threads", "1",
+                 "--no-tensorboard"]) == 0
+    assert json.loads((out / "config.json").read_text())["model"]["head"] == {"kind": "linear", "scale": 1.0}
+    assert Policy.load(out, "cpu").predict("toy_arm", torch.zeros(1, 2, 6)).shape == (1, 8, 3)
