@@ -6,12 +6,13 @@ Gymnasium ids are `[namespace/]name-vN` with one slash at most, so `<sim>/<robot
   dashes of the name are always the separators;
 - a task ending in `-vN` (N >= 1, no leading zero) gives its N as the Gymnasium version; every other task
   is kept whole and gets `-v0` (`robosuite/panda/Lift` -> `farm/robosuite-panda-Lift-v0`).
-Gymnasium's entry point builds through `envs.make`, so registering imports no simulator.
+Gymnasium's entry point (`envs.registry.make_from_gymnasium`) builds through `envs.make`, so
+registering imports no simulator.
 """
 from __future__ import annotations
 
 import re
-from typing import Any
+from typing import Any, Callable
 
 NAMESPACE = "farm"
 _GYM_NAME_RE = re.compile(r"^[\w:.-]+$")  # the characters Gymnasium 1.x accepts in a name
@@ -46,22 +47,9 @@ def farm_id(gymnasium_id: str) -> str:
     return f"{m['sim'].replace('.', '-')}/{m['robot'].replace('.', '-')}/{task}"
 
 
-def make_from_gymnasium(env_id: str, render_mode: str | None = None, **overrides: Any):
-    """Gymnasium's entry point: `envs.make(env_id, **overrides)`, with Gymnasium's `render_mode`.
-
-    `render_mode="rgb_array"` (frames of the first camera) needs images; None leaves the env's default.
-    """
-    from envs.registry import make
-
-    if render_mode not in (None, "rgb_array"):
-        raise ValueError(f"{env_id}: render_mode {render_mode!r} is not supported; use 'rgb_array' or None")
-    if render_mode == "rgb_array" and overrides.get("render_images") is False:
-        raise ValueError(f"{env_id}: render_mode='rgb_array' needs images; drop render_images=False")
-    return make(env_id, **overrides)
-
-
-def register_gymnasium(env_id: str) -> str:
-    """Add `env_id` to Gymnasium's registry under `gym_id(env_id)`; returns that id."""
+def register_gymnasium(env_id: str, entry_point: Callable[..., Any]) -> str:
+    """Add `env_id` to Gymnasium's registry under `gym_id(env_id)`, built by `entry_point(env_id=...)`;
+    returns that id."""
     import gymnasium
 
     gid = gym_id(env_id)
@@ -71,5 +59,5 @@ def register_gymnasium(env_id: str) -> str:
         if taken_by != env_id:
             raise ValueError(f"Gymnasium id {gid!r} of {env_id!r} is taken by {taken_by!r}")
         del gymnasium.registry[gid]  # the same env registered again: replace it without Gymnasium's warning
-    gymnasium.register(gid, entry_point=make_from_gymnasium, kwargs={"env_id": env_id})
+    gymnasium.register(gid, entry_point=entry_point, kwargs={"env_id": env_id})
     return gid

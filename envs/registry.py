@@ -12,11 +12,13 @@ import importlib
 import os
 import pkgutil
 from importlib import metadata
+from pathlib import Path
 from typing import Any, Iterable
 
 from envs.gym_ids import gym_id, register_gymnasium
 from envs.spec import BASE_CONFIG, EmbodimentSpec, EnvSpec, TaskSpec, check_json_serialisable
 
+_PACKAGE_DIR = Path(__file__).resolve().parent  # the family modules' folder (envs/)
 _REGISTRY: dict[str, EnvSpec] = {}
 _CORE_MODULES = {"spec", "registry", "base", "check", "rendering", "preview", "gym_ids", "catalog"}
 _ENTRY_POINT_GROUP = "hpt_farm.envs"  # third-party packages can add embodiments here
@@ -69,7 +71,7 @@ def register(
                 raise ValueError(f"env id {spec.id!r} is registered twice ({existing.entry_point} and {cls})")
             gym_id(spec.id)  # a name Gymnasium cannot take is refused before anything is registered
             _REGISTRY[spec.id] = spec
-            register_gymnasium(spec.id)
+            register_gymnasium(spec.id, make_from_gymnasium)
         return cls
 
     return decorate
@@ -85,9 +87,7 @@ def load_all() -> None:
     if _loaded:
         return
     _loaded = True
-    import envs
-
-    for info in pkgutil.iter_modules(envs.__path__):
+    for info in pkgutil.iter_modules([str(_PACKAGE_DIR)]):
         if info.name.startswith("_") or info.name in _CORE_MODULES:
             continue
         importlib.import_module(f"envs.{info.name}")
@@ -170,3 +170,15 @@ def make(env_id: str, **overrides: Any):
         raise SimulatorUnavailable(reason)
     config = resolve_config(env_spec, overrides)
     return env_spec.entry_point(env_spec, **config)
+
+
+def make_from_gymnasium(env_id: str, render_mode: str | None = None, **overrides: Any):
+    """Gymnasium's entry point: `envs.make(env_id, **overrides)`, with Gymnasium's `render_mode`.
+
+    `render_mode="rgb_array"` (frames of the first camera) needs images; None leaves the env's default.
+    """
+    if render_mode not in (None, "rgb_array"):
+        raise ValueError(f"{env_id}: render_mode {render_mode!r} is not supported; use 'rgb_array' or None")
+    if render_mode == "rgb_array" and overrides.get("render_images") is False:
+        raise ValueError(f"{env_id}: render_mode='rgb_array' needs images; drop render_images=False")
+    return make(env_id, **overrides)

@@ -20,7 +20,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from farm.studies.transfer import StudyError, run_transfer_study
+    from farm.studies.transfer import StudyError
+    from farm.studies.transfer_run import run_transfer_study
 
     try:
         summary = run_transfer_study(args.recipe, args.out, quick=args.quick, address=args.address,

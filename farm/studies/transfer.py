@@ -18,14 +18,14 @@ Each stage is done when its output is complete (a dataset's manifest status, a c
 final step, a record for every planned episode), so a re-run skips what is done and an interrupted
 one goes on where it stopped. Nothing here looks at evaluation scores before the report: every
 setting comes from the recipe, and the validation losses come from held-out training episodes.
+This module holds the stages; `farm.studies.transfer_run` runs them and the report in order.
 """
 from __future__ import annotations
 
 import json
 import os
 import sys
-import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -103,32 +103,6 @@ class Study:
         return list(range(base, base + self.recipe.eval_episodes))
 
 
-@dataclass
-class StudySummary:
-    out: str
-    stages: list[StageResult]
-    report: dict[str, str]
-    seconds: float
-
-
-def run_transfer_study(recipe_path: str | Path, out: str | Path, *, quick: bool = False, address: str | None = None,
-                       workers: int | None = None, progress: bool = True) -> StudySummary:
-    """Run (or continue) the study of `recipe_path` in `out`; returns what each stage did."""
-    from farm.studies.transfer_report import write_report
-
-    start = time.perf_counter()
-    study = plan(recipe_path, out, quick=quick, workers=workers, progress=progress)
-    stages: list[StageResult] = []
-    with _LazyRay(address, study.recipe.workers) as ray:
-        for stage in (generate, pretrain, transfer, evaluate):
-            stages.append(_timed(stage.__name__, lambda: stage(study, ray)))
-            _save_stage(study.out, stages[-1])
-    report = _timed("report", lambda: write_report(study, _stage_times(study.out)))
-    stages.append(report)
-    return StudySummary(out=str(study.out), stages=stages, report=report.detail,
-                        seconds=time.perf_counter() - start)
-
-
 # ---- plan ----------------------------------------------------------------------------------------
 def plan(recipe_path: str | Path, out: str | Path, *, quick: bool = False, workers: int | None = None,
          progress: bool = True) -> Study:
@@ -165,7 +139,7 @@ def _with_workers(recipe: TransferRecipe, workers: int) -> TransferRecipe:
 
 
 # ---- generate ------------------------------------------------------------------------------------
-def generate(study: Study, ray: "_LazyRay") -> StageResult:
+def generate(study: Study, ray: "LazyRay") -> StageResult:
     """Every dataset of the study, pre-training and held-out, in one generation run."""
     from generators.dataset import DatasetError, read_manifest
     from generators.pipeline import GenerationError
@@ -183,7 +157,7 @@ def generate(study: Study, ray: "_LazyRay") -> StageResult:
     if not todo:
         return StageResult("generate", "skipped", 0.0, {"datasets": len(plans)})
     ray.ensure()
-    _say(f"generate: {sum(p.episodes for p in todo)} episodes over {len(todo)} env(s) into {study.out / 'data'}")
+    say(f"generate: {sum(p.episodes for p in todo)} episodes over {len(todo)} env(s) into {study.out / 'data'}")
     try:
         summary = generate_datasets(plans, study.out / "data", workers=study.recipe.workers, progress=study.progress)
     except GenerationError as exc:
@@ -198,7 +172,7 @@ def generate(study: Study, ray: "_LazyRay") -> StageResult:
 
 
 # ---- pretrain and transfer -----------------------------------------------------------------------
-def pretrain(study: Study, ray: "_LazyRay") -> StageResult:
+def pretrain(study: Study, ray: "LazyRay") -> StageResult:
     """HPT on all the pre-training datasets, and on the first k of them for each scaling point."""
     ran = [train_once(study, study.pretrain_dirs[:k], study.pretrain_checkpoint(k), study.recipe.pretrain_steps)
            for k in study.scaling_counts]
@@ -206,7 +180,7 @@ def pretrain(study: Study, ray: "_LazyRay") -> StageResult:
                        {"runs": len(ran), "trained": sum(ran), "steps": study.recipe.pretrain_steps})
 
 
-def transfer(study: Study, ray: "_LazyRay") -> StageResult:
+def transfer(study: Study, ray: "LazyRay") -> StageResult:
     """The four variants on each held-out task: same demonstrations, steps and seed."""
     ran = []
     for plan_ in study.heldout_plans:
@@ -236,7 +210,7 @@ def train_once(study: Study, data: list[str], out: Path, steps: int, **variant: 
     cfg = TrainConfig(data=data, out=str(out), steps=steps, val_every=max(1, steps // 10),
                       save_every=max(50, steps // 4), resume=resume, progress=study.progress,
                       **study.recipe.train, **variant)
-    _say(f"train {out} ({len(data)} dataset(s), {steps} steps{', resuming at ' + str(done_steps) if resume else ''})")
+    say(f"train {out} ({len(data)} dataset(s), {steps} steps{', resuming at ' + str(done_steps) if resume else ''})")
     train(cfg)
     return True
 
@@ -260,7 +234,7 @@ def _drop_metrics_after(path: Path, step: int) -> None:
 
 
 # ---- evaluate ------------------------------------------------------------------------------------
-def evaluate(study: Study, ray: "_LazyRay") -> StageResult:
+def evaluate(study: Study, ray: "LazyRay") -> StageResult:
     """Every variant of each task on the same evaluation seeds (the records make a re-run skip them)."""
     from evaluation.plan import EvalConfig
     from evaluation.scheduler import evaluate as evaluate_policies
@@ -277,7 +251,7 @@ def evaluate(study: Study, ray: "_LazyRay") -> StageResult:
             base_seed=study.recipe.evaluation_seed, max_steps=study.recipe.eval_max_steps,
             image_size=study.recipe.image_size,
         )
-        _say(f"evaluate {plan_.env_id}: {len(VARIANTS)} policies x {config.episodes} seeds from {config.base_seed}")
+        say(f"evaluate {plan_.env_id}: {len(VARIANTS)} policies x {config.episodes} seeds from {config.base_seed}")
         ran += evaluate_policies(config).ran
     return StageResult("evaluate", "ran" if ran else "skipped", 0.0, {"episodes_run": ran})
 
@@ -292,14 +266,14 @@ def missing_episodes(study: Study, task: str, env_id: str) -> int:
 
 
 # ---- bookkeeping ---------------------------------------------------------------------------------
-class _LazyRay:
+class LazyRay:
     """One Ray for the whole study, connected when a stage first needs it (a finished study needs
     none); on exit it disconnects only what it connected."""
 
     def __init__(self, address: str | None, workers: int):
         self.address, self.workers, self.connected = address, workers, False
 
-    def __enter__(self) -> "_LazyRay":
+    def __enter__(self) -> "LazyRay":
         return self
 
     def ensure(self) -> None:
@@ -320,27 +294,5 @@ class _LazyRay:
             cluster.shutdown()
 
 
-def _timed(name: str, run) -> StageResult:
-    t0 = time.perf_counter()
-    result = run()
-    result.name, result.seconds = name, round(time.perf_counter() - t0, 1)
-    _say(f"{name}: {result.status} in {result.seconds:.1f} s")
-    return result
-
-
-def _save_stage(out: Path, result: StageResult) -> None:
-    """Keep each stage's wall time from the run that did its work (a skip does not overwrite it)."""
-    path = out / STAGES
-    times = json.loads(path.read_text()) if path.is_file() else {}
-    if result.status == "ran" or result.name not in times:
-        times[result.name] = {**asdict(result), "finished_at": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())}
-    path.write_text(json.dumps(times, indent=1))
-
-
-def _stage_times(out: Path) -> dict[str, Any]:
-    path = out / STAGES
-    return json.loads(path.read_text()) if path.is_file() else {}
-
-
-def _say(message: str) -> None:
+def say(message: str) -> None:
     print(f"farm study transfer: {message}", file=sys.stderr, flush=True)

@@ -6,12 +6,14 @@ import importlib
 import pkgutil
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
 from generators.dataset import Episode
 
+_PACKAGE_DIR = Path(__file__).resolve().parent  # the family modules' folder (generators/experts/)
 _EXPERTS: list[tuple[str, Callable[..., "ExpertPolicy"]]] = []
 _loaded = False
 
@@ -61,9 +63,7 @@ def _load() -> None:
     if _loaded:
         return
     _loaded = True
-    import generators.experts as pkg
-
-    for info in pkgutil.iter_modules(pkg.__path__):
+    for info in pkgutil.iter_modules([str(_PACKAGE_DIR)]):
         if info.name != "base" and not info.name.startswith("_"):
             importlib.import_module(f"generators.experts.{info.name}")
 
