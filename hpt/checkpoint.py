@@ -122,7 +122,7 @@ def read_config(directory: str | os.PathLike) -> ModelConfig:
     try:
         if isinstance(model, dict):
             model = ModelConfig.upgrade_json(model)  # flat head fields of older checkpoints: nested
-        problem = _fields_problem(model, ModelConfig, "model") or _head_problem(model)
+        problem = _fields_problem(model, ModelConfig, "model") or head_problem(model.get("head"), "model.head")
         if problem:
             raise ValueError(f"{problem}; {damaged(directory)}")
         return ModelConfig.from_json(model)
@@ -130,12 +130,12 @@ def read_config(directory: str | os.PathLike) -> ModelConfig:
         raise ValueError(f"{path}: {exc}") from None
 
 
-def _head_problem(model: dict[str, Any]) -> str | None:
-    """The first setting of config.json's `model.head` with the wrong type for its head's Config."""
-    head = model.get("head")
+def head_problem(head: Any, where: str) -> str | None:
+    """The first setting of a head's JSON form ({"kind": ..., settings}) with the wrong type for its
+    head's Config, named `where`.<setting>."""
     if not isinstance(head, dict):
-        return None  # absent: the default head
-    return _fields_problem(head, head_class(head.get("kind")).Config, "model.head")
+        return None  # absent or a name: the head's defaults
+    return _fields_problem(head, head_class(head.get("kind")).Config, where)
 
 
 def read_normalizers(directory: str | os.PathLike) -> dict[str, dict[str, Normalizer]]:

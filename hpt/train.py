@@ -21,12 +21,13 @@ from tqdm import tqdm
 from generators.dataset import read_manifest
 from generators.dataset.lock import OutputLock
 from hpt.augment import augment_batch, check_augment, default_augment
-from hpt.checkpoint import CONFIG, TRAIN_STATE, check_checkpoint, load_train_state, pick_device, save_checkpoint
+from hpt.checkpoint import (CONFIG, TRAIN_STATE, check_checkpoint, head_problem, load_train_state, pick_device,
+                            save_checkpoint)
 from hpt.config import ModelConfig
 from hpt.data import (DomainData, Mixture, check_same_embodiment, fit_normalizers, load_domain_data, open_dataset,
                       to_tensors, verify_training_data)
 from hpt.encoders import ENCODERS, build_encoder
-from hpt.heads import HEADS
+from hpt.heads import HEADS, head_config
 from hpt.plots import plot_losses
 from hpt.policy import Policy
 from hpt.provenance import read_training_record, training_record
@@ -57,6 +58,7 @@ class TrainConfig:
     freeze_trunk: bool = False
     no_trunk: bool = False
     head: str = "mlp"
+    head_options: dict[str, Any] = field(default_factory=dict)  # settings of the head's Config (hpt.heads)
     encoder: str = "resnet18"
     encoder_weights: str | None = None
     pooling: str = "mean"
@@ -84,6 +86,10 @@ def check_inputs(cfg: TrainConfig) -> None:
     check_loggers(cfg.tensorboard, cfg.wandb)
     if cfg.head not in HEADS:
         raise ValueError(f"unknown --head {cfg.head!r}; choose one of {', '.join(HEADS)}")
+    head_config(head_json(cfg))  # unknown settings
+    problem = head_problem(head_json(cfg), f"--head-option {cfg.head}")
+    if problem:
+        raise ValueError(f"{problem}; values are JSON, e.g. --head-option widths=[512,256]")
     if cfg.encoder != "none" and cfg.encoder not in ENCODERS:
         raise ValueError(f"unknown --encoder {cfg.encoder!r}; choose one of none, {', '.join(sorted(ENCODERS))}")
     if cfg.augment is not None and not cfg.resume:
@@ -108,6 +114,11 @@ def check_inputs(cfg: TrainConfig) -> None:
         verify_training_data(d)
 
 
+def head_json(cfg: TrainConfig) -> dict[str, Any]:
+    """The head `cfg` asks for, in its config.json form."""
+    return {"kind": cfg.head, **cfg.head_options}
+
+
 def build_model_config(cfg: TrainConfig, datasets: list[DomainData]) -> ModelConfig:
     dims: dict[str, int] = {}
     if cfg.init:
@@ -116,7 +127,8 @@ def build_model_config(cfg: TrainConfig, datasets: list[DomainData]) -> ModelCon
     elif cfg.num_blocks is not None:
         dims = {"num_blocks": cfg.num_blocks}
     return ModelConfig(
-        size=cfg.model, **dims, no_trunk=cfg.no_trunk, head=cfg.head, encoder=cfg.encoder, pooling=cfg.pooling,
+        size=cfg.model, **dims, no_trunk=cfg.no_trunk, head=head_config(head_json(cfg)), encoder=cfg.encoder,
+        pooling=cfg.pooling,
         observation_horizon=cfg.observation_horizon, action_horizon=cfg.action_horizon,
         embodiments=check_same_embodiment(datasets), augment=cfg.augment, **cfg.extra,
     )

@@ -141,3 +141,25 @@ def test_the_docs_example_head_trains_through_farm_train(tmp_path, clean_heads):
                  "--no-tensorboard"]) == 0
     assert json.loads((out / "config.json").read_text())["model"]["head"] == {"kind": "linear", "scale": 1.0}
     assert Policy.load(out, "cpu").predict("toy_arm", torch.zeros(1, 2, 6)).shape == (1, 8, 3)
+
+
+def test_head_options_reach_the_checkpoint_and_bad_ones_stop_before_any_work(tmp_path, capsys):
+    from farm.cli import main as farm
+    from test_hpt_helpers import write_dataset
+
+    data = str(write_dataset(tmp_path / "toy__arm__reach", episodes=2, steps=6, cameras=()))
+    tiny = ["--steps", "1", "--num-blocks", "1", "--batch-size", "4", "--no-progress", "--threads", "1",
+            "--no-tensorboard"]
+    out = tmp_path / "ck"
+    assert farm(["train", "--data", data, "--out", str(out), "--head", "diffusion", "--head-option",
+                 "inference_steps=3", "--head-option", "width=64", *tiny]) == 0
+    head = json.loads((out / "config.json").read_text())["model"]["head"]
+    assert (head["kind"], head["inference_steps"], head["width"]) == ("diffusion", 3, 64)
+    for option, says in [("widht=3", "head 'mlp' has no settings ['widht']; it has ['widths', "),
+                         ("widths=wide", "--head-option mlp.widths is 'wide', expected a list"),
+                         ("widths", "--head-option 'widths': write KEY=VALUE")]:
+        bad = tmp_path / option.replace("=", "-")
+        assert farm(["train", "--data", data, "--out", str(bad), "--head-option", option, *tiny]) == 2
+        err = capsys.readouterr().err
+        assert says in err and len(err.strip().splitlines()) == 1, err
+        assert not (bad / "config.json").exists()

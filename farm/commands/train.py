@@ -29,6 +29,8 @@ def add_arguments(parser) -> None:
     p.add_argument("--no-trunk", action="store_true", help="baseline: stem -> head, no trunk")
     p.add_argument("--head", default="mlp", choices=list(HEADS),
                    help="action head (hpt.heads: one class per head, registered with @register_head)")
+    p.add_argument("--head-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="a setting of the head's config, VALUE in JSON (repeatable), e.g. inference_steps=20")
     p.add_argument("--encoder", default="resnet18", help="vision encoder: resnet18 (frozen, ImageNet), cnn, keypoints (spatial softmax), none")
     p.add_argument("--encoder-weights", metavar="FILE", help="resnet18-f37072fd.pth when not in the torch hub cache")
     p.add_argument("--pooling", default="mean", choices=["mean", "action_token"])
@@ -52,6 +54,20 @@ def add_arguments(parser) -> None:
     p.add_argument("--export-trunk", metavar="DIR", help="also write the trained trunk as an official trunk.pth + config.yaml")
 
 
+def parse_options(items: list[str], flag: str) -> dict:
+    """`KEY=VALUE` strings as a dict; VALUE is read as JSON (20, true, [512,256]), else kept as text."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"{flag} {item!r}: write KEY=VALUE, e.g. {flag} inference_steps=20")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
 def run(args) -> int:
     from hpt.data import expand_dataset_dirs
     from hpt.train import TrainConfig, train
@@ -61,7 +77,8 @@ def run(args) -> int:
         batch_size=args.batch_size, lr=args.lr,
         weight_decay=args.weight_decay, warmup_steps=args.warmup_steps, grad_clip=args.grad_clip or None,
         val_every=args.val_every, save_every=args.save_every, seed=args.seed, device=args.device, init=args.init,
-        freeze_trunk=args.freeze_trunk, no_trunk=args.no_trunk, head=args.head, encoder=args.encoder,
+        freeze_trunk=args.freeze_trunk, no_trunk=args.no_trunk, head=args.head,
+        head_options=parse_options(args.head_option, "--head-option"), encoder=args.encoder,
         encoder_weights=args.encoder_weights, pooling=args.pooling, observation_horizon=args.obs_horizon,
         action_horizon=args.action_horizon, num_blocks=args.num_blocks, resume=args.resume,
         progress=not args.no_progress, threads=args.threads, augment=args.augment,
