@@ -21,6 +21,7 @@ from typing import Any, Callable
 from generators.actors import EpisodeJob, EpisodeOutcome
 from generators.dataset import RESERVE_BYTES, DatasetError, DatasetWriter, check_free_space, free_bytes
 from generators.dataset.lock import lock_outputs
+from generators.env_args import robomimic_env_args
 from generators.recipe import EnvPlan
 
 SHARD_BYTES = 256 * 2**20  # aim for shard files of about this size (uncompressed)
@@ -72,6 +73,7 @@ class EnvGeneration:
             max_attempts=plan.max_attempts,
             keep_failed=plan.keep_failed,
             episodes_per_shard=episodes_per_shard(plan, max_steps),
+            env_args=robomimic_env_args(plan.env_id, plan.config, plan.cameras),
         )
         self._next = self.writer.next_attempt
         self._in_flight: set[int] = set()

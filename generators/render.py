@@ -40,11 +40,11 @@ from generators.dataset import (
     read_manifest,
     recount,
     save_manifest,
-    shard_env_args,
     utc_now,
     verified_shards,
 )
 from generators.dataset.lock import lock_outputs
+from generators.env_args import robomimic_env_args
 from generators.replay import STATE_ATOL, StateCheck, render_config, rerender_steps
 
 # Finished episodes held while an earlier one still renders, per worker: bounds the driver's memory.
@@ -233,7 +233,7 @@ class _RenderSource:
         ds = self.datasets[d]
         plan, shard = ds.plan, ds.todo[i]
         if self._writing is None:
-            env_args = shard_env_args(plan.source.env_id, plan.config)
+            env_args = robomimic_env_args(plan.source.env_id, plan.config, list(plan.config["cameras"]))
             self._writing = [ShardFile(plan.out / shard["file"], env_args), 0]
             if self._bar is None:
                 self._open_bar(ds)

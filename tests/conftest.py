@@ -40,6 +40,7 @@ def write_template_dataset():
     import envs
     import envs._template.template  # noqa: F401
     from generators.dataset import DatasetWriter
+    from generators.env_args import robomimic_env_args
     from generators.experts import expert_for, rollout
 
     def write(out, episodes: int, image_size: int, episodes_per_shard: int,
@@ -50,7 +51,8 @@ def write_template_dataset():
         writer = DatasetWriter(out, env_id=env_id, env_config=config, embodiment=spec.embodiment.to_json(),
                                instruction=spec.task.instruction, cameras=cameras, generator={"name": "t"},
                                base_seed=0, target_episodes=episodes, max_attempts=10 * episodes,
-                               episodes_per_shard=episodes_per_shard)
+                               episodes_per_shard=episodes_per_shard,
+                               env_args=robomimic_env_args(env_id, config, cameras))
         env, expert = envs.make(env_id, **config), expert_for(env_id)
         try:
             while not writer.done:

@@ -129,6 +129,12 @@ def _write_demo_high_level(data, k, ep):
     g.create_dataset("rewards", data=ep.rewards)
     g.create_dataset("dones", data=ep.dones)
     g.create_dataset("states", data=ep.sim_states)
+    for name, source in obs.items():  # next_obs: obs a step later, the last repeated, mapped, not copied
+        layout = h5py.VirtualLayout(shape=source.shape, dtype=source.dtype)
+        rows = h5py.VirtualSource(".", source.name, shape=source.shape)
+        layout[: len(source) - 1] = rows[1:]
+        layout[len(source) - 1] = rows[len(source) - 1]
+        g.require_group("next_obs").create_virtual_dataset(name, layout)
 
 
 def test_shard_bytes_equal_h5py_high_level_writes(tmp_path):
@@ -149,3 +155,6 @@ def test_shard_bytes_equal_h5py_high_level_writes(tmp_path):
         assert json.loads(g.attrs["info"]) == {"note": "caf\u00e9", "n": 3} and g.attrs["seed"] == 1
         assert g.attrs["success"] == False and g["obs/state"].dtype == np.float32  # noqa: E712
         np.testing.assert_array_equal(g["states"][()], episodes[1].sim_states)
+        for key in ("state", "cam_image"):  # robomimic's next_obs: a step later, the last step repeated
+            np.testing.assert_array_equal(g[f"next_obs/{key}"][:-1], g[f"obs/{key}"][1:])
+            np.testing.assert_array_equal(g[f"next_obs/{key}"][-1], g[f"obs/{key}"][-1])

@@ -1,13 +1,18 @@
 """The farm's HDF5 shards open with robomimic's own readers (robomimic 0.3.0, installed by `make setup`
-into .deps/robomimic): its SequenceDataset and its get_dataset_info script."""
+into .deps/robomimic): its SequenceDataset as its default training config uses it (next_obs, the
+train/valid filter keys), its EnvUtils on the shards' env_args, and its get_dataset_info script."""
+import copy
+import json
 import subprocess
 import sys
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 
 from generators.dataset import FarmDataset
+from generators.dataset.hdf5 import split_of
 
 ROBOMIMIC = Path(__file__).resolve().parents[1] / ".deps" / "robomimic"
 
@@ -23,8 +28,15 @@ def robomimic_path():
 
 @pytest.fixture(scope="module")
 def shard(tmp_path_factory, write_template_dataset):
-    """Three expert episodes of the template env with 16 px images in one shard."""
-    return write_template_dataset(tmp_path_factory.mktemp("data") / "template__planar2__reach", 3, 16, 3)
+    """Twelve expert episodes of the template env with 16 px images in one shard (one of them, demo_9,
+    in robomimic's "valid" split)."""
+    return write_template_dataset(tmp_path_factory.mktemp("data") / "template__planar2__reach", 12, 16, 12)
+
+
+def _env_meta(shard_dir: Path) -> dict:
+    """data.attrs["env_args"], read as robomimic's FileUtils.get_env_metadata_from_dataset reads it."""
+    with h5py.File(next(shard_dir.glob("shard-*.hdf5")), "r") as f:
+        return json.loads(f["data"].attrs["env_args"])
 
 
 def test_robomimic_sequence_dataset_reads_farm_shard(robomimic_path, shard):
@@ -60,3 +72,74 @@ def test_robomimic_dataset_info_script(robomimic_path, shard):
     assert f"total trajectories: {len(episodes)}" in run.stdout
     assert f"total transitions: {sum(e.num_samples for e in episodes)}" in run.stdout
     assert "observation key top_image with shape" in run.stdout
+
+
+@pytest.mark.parametrize("split", ["train", "valid"])
+def test_robomimic_default_training_reads_next_obs_of_each_split(robomimic_path, shard, split):
+    """robomimic's default config: hdf5_load_next_obs=True, every obs key (low-dim and images) with
+    its next_obs, the demos of one filter key."""
+    import robomimic.utils.obs_utils as obs_utils
+    from robomimic.utils.dataset import SequenceDataset
+
+    episodes = list(FarmDataset(shard).episodes())
+    expected = [k for k in range(len(episodes)) if split_of(k) == split]
+    assert len(expected) == (11 if split == "train" else 1)
+    obs_utils.initialize_obs_modality_mapping_from_dict({"low_dim": ["state"], "rgb": ["top_image"]})
+    ds = SequenceDataset(hdf5_path=str(next(shard.glob("shard-*.hdf5"))), obs_keys=("state", "top_image"),
+                         dataset_keys=("actions", "rewards", "dones"), load_next_obs=True,
+                         filter_by_attribute=split, hdf5_cache_mode="all", seq_length=1)
+    assert ds.demos == [f"demo_{k}" for k in expected]
+    assert len(ds) == sum(episodes[k].num_samples for k in expected)
+    i = 0
+    for k in expected:  # every step: next_obs is the next step's obs, the last step's is its own
+        ep = episodes[k]
+        for t in range(ep.num_samples):
+            item, nxt = ds[i], min(t + 1, ep.num_samples - 1)
+            assert np.array_equal(item["obs"]["state"][0], ep.states[t])
+            assert np.array_equal(item["next_obs"]["state"][0], ep.states[nxt])
+            assert np.array_equal(item["next_obs"]["top_image"][0], ep.images["top"][nxt])
+            assert np.array_equal(item["actions"][0], ep.actions[t])
+            i += 1
+    ds.close_and_delete_hdf5_handle()
+
+
+def test_env_args_of_a_family_robomimic_has_no_env_for_rebuild_the_farm_env(robomimic_path, shard):
+    import robomimic.utils.env_utils as env_utils
+
+    import envs
+
+    meta = _env_meta(shard)
+    assert not env_utils.is_robosuite_env(env_meta=meta) and meta["farm_env_id"] == "template/planar2/reach"
+    env = envs.make(meta["env_name"], **meta["env_kwargs"])
+    assert env.unwrapped.image_size == 16
+    env.close()
+
+
+def test_a_robosuite_shard_names_the_env_robomimic_rebuilds(robomimic_path, tmp_path, write_template_dataset):
+    """env_args of a robosuite shard: robomimic's robosuite type, and robosuite.make(env_name, **env_kwargs)
+    with the flags robomimic's EnvRobosuite sets builds the model the farm's env ran: its recorded
+    simulator states give the same poses of every body in both."""
+    pytest.importorskip("robosuite")
+    import robomimic.utils.env_utils as env_utils
+    import robosuite
+
+    import envs
+
+    directory = write_template_dataset(tmp_path / "robosuite__panda__Lift", 1, 16, 1, "robosuite/panda/Lift",
+                                       render_images=False)
+    meta = _env_meta(directory)
+    assert env_utils.is_robosuite_env(env_meta=meta) and meta["env_name"] == "Lift"
+    kwargs = copy.deepcopy(meta["env_kwargs"])
+    kwargs.update(has_renderer=False, has_offscreen_renderer=False, ignore_done=True, use_object_obs=True,
+                  use_camera_obs=False, camera_depths=False)  # what EnvRobosuite.__init__ sets
+    rebuilt = robosuite.make(meta["env_name"], **kwargs)
+    farm = envs.make(meta["farm_env_id"], **meta["farm_env_config"]).unwrapped
+    episode = FarmDataset(directory).episode(0, images=False)
+    farm.reset(seed=episode.seed)
+    for t in (0, episode.num_samples // 2, episode.num_samples - 1):
+        farm.set_sim_state(episode.sim_states[t])
+        rebuilt.sim.set_state_from_flattened(episode.sim_states[t])  # what EnvRobosuite.reset_to does
+        rebuilt.sim.forward()
+        assert np.allclose(rebuilt.sim.data.xpos, farm.rs.sim.data.xpos, atol=1e-9), t
+    rebuilt.close()
+    farm.close()

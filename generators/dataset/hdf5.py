@@ -1,4 +1,12 @@
-"""A demo group of a shard (`data/demo_<k>`) written and read: the robomimic-style HDF5 layout."""
+"""A demo group of a shard (`data/demo_<k>`) written and read: the robomimic-style HDF5 layout.
+
+    demo_<k>/obs/state, obs/<camera>_image   what the env observed before step t, row t
+    demo_<k>/next_obs/<key>                  obs/<key> one step later, the last step repeated, as
+                                             robomimic's dataset_states_to_obs writes it (its training
+                                             reads next_obs/<key> of every obs key it uses by default)
+    demo_<k>/actions, rewards, dones, states (simulator state), executed_actions (when noise was added)
+    mask/train, mask/valid                   robomimic's filter keys: the names of the demos of each split
+"""
 from __future__ import annotations
 
 import json
@@ -30,6 +38,40 @@ def write_demo(data: h5py.Group, k: int, ep: Episode) -> None:
     _dataset(g, "rewards", np.asarray(ep.rewards, np.float32))
     _dataset(g, "dones", np.asarray(ep.dones, np.uint8))
     _dataset(g, "states", np.asarray(ep.sim_states, np.float64))
+    _next_obs(h5py.Group(g))
+
+
+def _next_obs(demo: h5py.Group) -> None:
+    """next_obs/<key> for every obs/<key>, as HDF5 virtual datasets over the rows of obs/<key> (same
+    file, "."): the shifted copy robomimic reads costs no bytes of frames stored twice."""
+    next_obs = demo.create_group("next_obs")
+    for name, source in demo["obs"].items():
+        t = source.shape[0]
+        layout = h5py.VirtualLayout(shape=source.shape, dtype=source.dtype)
+        rows = h5py.VirtualSource(".", source.name, shape=source.shape)
+        if t > 1:
+            layout[: t - 1] = rows[1:]
+        layout[t - 1] = rows[t - 1]
+        next_obs.create_virtual_dataset(name, layout)
+
+
+# robomimic's split: demo_<k> is a validation demo when k % VALID_EVERY == VALID_EVERY - 1 (k counts the
+# kept episodes of the whole dataset), so 10% of the demos, every tenth, whatever the sharding, and a
+# dataset of fewer than ten demos has none (robomimic's split_train_val also rounds 10% down).
+VALID_EVERY = 10
+
+
+def split_of(k: int) -> str:
+    """The filter key ("train" or "valid") of demo_<k>."""
+    return "valid" if k % VALID_EVERY == VALID_EVERY - 1 else "train"
+
+
+def write_masks(file: h5py.File, demos: list[int]) -> None:
+    """mask/train and mask/valid of a shard holding demo_<k> for every k of `demos`, as robomimic's
+    create_hdf5_filter_key writes them (fixed-length byte strings)."""
+    for split in ("train", "valid"):
+        names = [f"demo_{k}" for k in demos if split_of(k) == split]
+        file.create_dataset(f"mask/{split}", data=np.array(names, dtype="S") if names else np.zeros(0, "S1"))
 
 
 # An episode's groups, attributes and small datasets through h5py's low-level API, with the

@@ -10,15 +10,21 @@ import h5py
 from generators.dataset.atomic import fsync_file, publish
 from generators.dataset.episode import Episode
 from generators.dataset.errors import DatasetError
-from generators.dataset.hdf5 import write_demo
+from generators.dataset.hdf5 import write_demo, write_masks
 from generators.dataset.layout import FORMAT
 from generators.dataset.manifest import sha256_file
 from generators.dataset.space import RESERVE_BYTES, SpaceReservation, episode_bytes, no_space_error
 
 
 def shard_env_args(env_id: str, env_config: dict[str, Any]) -> dict[str, Any]:
-    """A shard's `data.attrs["env_args"]` (JSON), where robomimic-style readers look for the env."""
-    return {"env_name": env_id, "type": FORMAT, "env_kwargs": env_config}
+    """A shard's `data.attrs["env_args"]` (JSON), where robomimic's readers look for the env: the farm's
+    own description, `envs.make(env_name, **env_kwargs)` (generators.env_args gives robosuite's)."""
+    return {"env_name": env_id, "type": FORMAT, "env_kwargs": env_config, **farm_env(env_id, env_config)}
+
+
+def farm_env(env_id: str, env_config: dict[str, Any]) -> dict[str, Any]:
+    """The farm env every shard's env_args names, whatever robomimic env it describes."""
+    return {"farm_env_id": env_id, "farm_env_config": env_config}
 
 
 class ShardFile:
@@ -43,6 +49,7 @@ class ShardFile:
         self._data.attrs["total"] = 0  # the sum of num_samples, set on close
         self._data.attrs["env_args"] = json.dumps(env_args)
         self._total = 0
+        self._demos: list[int] = []  # k of every demo_<k> written
         self._digest: str | None = None
         self._closing = False
 
@@ -58,6 +65,7 @@ class ShardFile:
                 del self._data[f"demo_{k}"]
             raise
         self._total += ep.num_samples
+        self._demos.append(k)
 
     def close(self) -> str:
         """Complete the file under its final name; returns its sha256. Safe to call again after an
@@ -67,6 +75,7 @@ class ShardFile:
                 raise DatasetError(f"{self._tmp}: its writing was interrupted; resume re-runs its episodes")
             self._closing = True
             self._data.attrs.modify("total", self._total)
+            write_masks(self._file, self._demos)
             self._file.close()
             self._space.release()
             self._file = None

@@ -19,7 +19,7 @@ from generators.dataset.errors import DatasetError
 
 RESERVE_BYTES = 256 * 2**10  # headroom for the metadata HDF5 writes when a shard is closed
 RESERVE_AHEAD_BYTES = 2**20  # reserved at a time when the disk has room (see SpaceReservation.reserve)
-EPISODE_OVERHEAD_BYTES = 16 * 2**10  # object headers and index nodes of one demo group (~10 objects)
+EPISODE_OVERHEAD_BYTES = 32 * 2**10  # object headers and index nodes of one demo group (~10 objects + next_obs)
 NO_SPACE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)  # disk full, quota, file size limit
 
 

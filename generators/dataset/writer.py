@@ -32,7 +32,8 @@ class DatasetWriter:
     workers); results are committed once every earlier attempt is in, so the dataset depends only
     on the seeds, not on timing. A shard is flushed every `episodes_per_shard` kept episodes.
     Re-opening a directory resumes after its last complete shard; shards whose sha256 does not match
-    the manifest are removed (and their attempts re-run), never silently kept.
+    the manifest are removed (and their attempts re-run), never silently kept. `env_args` is what each
+    shard records of its env for robomimic (generators.env_args); by default the farm id and config.
     """
 
     def __init__(
@@ -50,6 +51,7 @@ class DatasetWriter:
         max_attempts: int,
         keep_failed: bool = False,
         episodes_per_shard: int = 50,
+        env_args: dict[str, Any] | None = None,
     ):
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
@@ -76,7 +78,7 @@ class DatasetWriter:
         if self.manifest["counts"]["kept"] == 0:
             self._rows = []
         self._rows_bytes = 0
-        self.env_args = shard_env_args(env_id, env_config)
+        self.env_args = env_args if env_args is not None else shard_env_args(env_id, env_config)
 
     # ---- opening / resuming ----------------------------------------------------------------------
     def _open(self, settings, embodiment, instruction, target, max_attempts) -> dict[str, Any]:
