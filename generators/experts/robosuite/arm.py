@@ -9,6 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 DOWN = np.array([0.0, 0.0, -1.0])
+# The roles of robosuite's `GripperModel.important_geoms` the experts use.
+PAD_ROLES = ("left_fingerpad", "right_fingerpad")
+FINGER_ROLES = ("left_finger", "right_finger")
 
 
 class ArmGeometry:
@@ -19,21 +22,18 @@ class ArmGeometry:
         self.sim = env.rs.sim
         self.site = env._eef_site
         self.base_rot = np.asarray(env.robot.base_ori).reshape(3, 3)
-        geoms = env.gripper.important_geoms
-        self._pads = [
-            [self.sim.model.geom_name2id(n) for n in geoms[side]]
-            for side in ("left_fingerpad", "right_fingerpad")
-        ]
+        self._pads = [role_geoms(self.sim.model._model, env.gripper, role) for role in PAD_ROLES]
         rot = self.rot()
         left, right = self.pad_positions()
         self.pad_offset = rot.T @ (self.pad_centre() - self.pos())  # pad centre in the eef frame
         axis = rot.T @ (left - right)
         axis[2] = 0.0  # the closing axis lies in the eef's x-y plane (Jaco's is ~1 degree off)
         self.closing_axis = axis / np.linalg.norm(axis)
-        # A parallel gripper has one pad a side; Jaco's thumb faces two finger pads.
+        # A parallel gripper has as many pads a side (one, or xArm7's two); Jaco's thumb faces two
+        # finger pads.
         self.opposed_pads = len(self._pads[0]) == len(self._pads[1])
-        self._fingers = [self.sim.model.geom_name2id(n) for side in ("left_finger", "right_finger")
-                         for n in geoms[side]]
+        model = self.sim.model._model
+        self._fingers = [g for role in FINGER_ROLES for g in role_geoms(model, env.gripper, role)]
         self.hand_points = (self._rigid_collision_points() - self.pad_centre()) @ rot
 
     def _rigid_collision_points(self) -> np.ndarray:
@@ -153,3 +153,40 @@ def geom_vertices(model, data, geom: int) -> np.ndarray:
         signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)])
         local = model.geom_aabb[geom, :3] + signs * model.geom_aabb[geom, 3:]
     return data.geom_xpos[geom] + local @ data.geom_xmat[geom].reshape(3, 3).T
+
+
+def role_geoms(model, gripper, role: str) -> list[int]:
+    """Geom ids of one role of a robosuite gripper (`PAD_ROLES`, `FINGER_ROLES`) in the MuJoCo `model`.
+
+    The gripper model's `important_geoms[role]` names them where the model has those geoms. A model
+    may name geoms its MJCF lacks (robosuite 1.5.2's xArm7 gripper lists `finger1_pad_collision`; its
+    XML has `left_finger_pad_1` and `left_finger_pad_2`): then the role is read from the gripper's own
+    collision geoms, those of the role's side (`left`/`right` in the geom's or its body's name, after
+    the gripper's prefix), and for a pad role only those named as pads. ValueError if none fits.
+    """
+    import mujoco
+
+    def name(kind, index) -> str:
+        return mujoco.mj_id2name(model, kind, index) or ""
+
+    geom_kind, body_kind = mujoco.mjtObj.mjOBJ_GEOM, mujoco.mjtObj.mjOBJ_BODY
+    named = [mujoco.mj_name2id(model, geom_kind, n) for n in gripper.important_geoms.get(role, [])]
+    if named and all(g >= 0 for g in named):
+        return named
+    prefix = gripper.naming_prefix
+    side, part = role.split("_", 1)
+    found = []
+    for g in range(model.ngeom):
+        body = name(body_kind, model.geom_bodyid[g])
+        if not body.startswith(prefix) or not (model.geom_contype[g] or model.geom_conaffinity[g]):
+            continue
+        geom, body = name(geom_kind, g).removeprefix(prefix), body.removeprefix(prefix)
+        if side in geom or side in body:
+            if part != "fingerpad" or "pad" in geom:
+                found.append(g)
+    if not found:
+        what = "is named as a pad" if part == "fingerpad" else "exists"
+        raise ValueError(f"gripper {type(gripper).__name__}: no geoms for its {role!r} (important_geoms "
+                         f"names {gripper.important_geoms.get(role)}; no collision geom of its {side} side "
+                         f"{what})")
+    return found
