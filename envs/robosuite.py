@@ -5,6 +5,9 @@ OSC_POSE in delta mode at 20 Hz: 3 position deltas (x 0.05 m), 3 axis-angle delt
 both in the robot base frame, and one gripper command (-1 open, +1 close). The state is the
 end-effector site pose and the gripper joint positions; object poses stay privileged (experts read
 them from the simulator). robosuite is imported only inside the env class.
+
+An arm is one entry of `ARMS`; `register_arm` adds one from another file (docs/envs/robosuite.md,
+"Add an arm"; `envs/robosuite_xarm7.py` is one).
 """
 from __future__ import annotations
 
@@ -17,7 +20,7 @@ from envs.base import FarmEnv
 from envs.registry import register
 from envs.spec import EmbodimentSpec, TaskSpec
 
-# arm id -> (robosuite robot name, gripper joint count of its default gripper)
+# arm id -> (robosuite robot name, gripper joint count of its default gripper); `register_arm` adds more
 ARMS: dict[str, tuple[str, int]] = {
     "panda": ("Panda", 2),  # PandaGripper
     "sawyer": ("Sawyer", 2),  # RethinkGripper
@@ -38,7 +41,8 @@ TASKS = (
 ACTION_NAMES = ("d_x", "d_y", "d_z", "d_rot_x", "d_rot_y", "d_rot_z", "gripper")
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 CONTROL_HZ = 20.0
-REST_QUAT = np.array([0.5**0.5, 0.5**0.5, 0.0, 0.0])  # (x, y, z, w) of every arm's eef site at rest
+# (x, y, z, w) of the eef site at rest of the arms above; xArm7's is a quarter turn about the vertical off it.
+REST_QUAT = np.array([0.5**0.5, 0.5**0.5, 0.0, 0.0])
 INSTALL_HINT = "pip install robosuite==1.5.2"
 BUILD_SEED = 0  # fixes object sizes at construction, so every instance builds the same model
 # Collision geoms that touch their own parent link at rest in robosuite 1.5.2's models. Sawyer's
@@ -235,5 +239,22 @@ def placed_bodies(rs_env) -> list[int]:
     return [model.body_name2id(n) for n in names]
 
 
-for _arm in ARMS:
-    register(arm_spec(_arm), TASKS, requires=("robosuite", "mujoco"), install_hint=INSTALL_HINT)(RobosuiteEnv)
+def register_arm(arm: str, robot: str, gripper_joints: int) -> str:
+    """Add a robosuite arm with its default gripper: registers `robosuite/<arm>/<Task>` for every task.
+
+    `arm` is the farm's lower-case name, `robot` robosuite's robot name (`robosuite.ALL_ROBOTS`),
+    `gripper_joints` the joint count of its default gripper (tests/test_robosuite.py checks it against
+    robosuite). Registering imports no simulator.
+    """
+    if arm != arm.lower() or not arm.isidentifier():
+        raise ValueError(f"robosuite arm name {arm!r}: use a lower-case identifier, e.g. {robot.lower()!r}")
+    existing = ARMS.get(arm)
+    if existing is not None and existing != (robot, gripper_joints):
+        raise ValueError(f"robosuite arm {arm!r} is already registered as {existing}; pick another name")
+    ARMS[arm] = (robot, gripper_joints)
+    register(arm_spec(arm), TASKS, requires=("robosuite", "mujoco"), install_hint=INSTALL_HINT)(RobosuiteEnv)
+    return arm
+
+
+for _arm, (_robot, _joints) in list(ARMS.items()):
+    register_arm(_arm, _robot, _joints)

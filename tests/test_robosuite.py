@@ -8,16 +8,10 @@ from generators.experts import expert_for, has_expert, rollout
 
 pytest.importorskip("robosuite")
 
-ALL_IDS = [f"robosuite/{arm}/{task.name}" for arm in ARMS for task in TASKS]
-# One env per arm and one per task, each with a different pairing, in the default run.
-DEFAULT_IDS = [
-    "robosuite/panda/Lift",
-    "robosuite/sawyer/Stack",
-    "robosuite/ur5e/PickPlaceCan",
-    "robosuite/iiwa/NutAssemblySquare",
-    "robosuite/kinova3/Door",
-    "robosuite/jaco/Lift",
-]
+ALL_IDS = [s.id for s in envs.all_specs() if s.sim == "robosuite"]  # every arm, shipped or added
+ARM_NAMES = sorted({s.robot for s in envs.all_specs() if s.sim == "robosuite"})
+# One env per arm and one per task, each arm on the next task in turn, in the default run.
+DEFAULT_IDS = [f"robosuite/{arm}/{TASKS[i % len(TASKS)].name}" for i, arm in enumerate(ARM_NAMES)]
 SLOW_IDS = [i for i in ALL_IDS if i not in DEFAULT_IDS]
 EXPERT_TASKS = ("Lift", "Stack", "PickPlaceCan", "NutAssemblySquare", "Door")
 TARGET_TASKS = ("Lift", "Stack", "PickPlaceCan")  # >= 80% per arm; Door's rates are in the docs table
@@ -25,7 +19,8 @@ TARGET_TASKS = ("Lift", "Stack", "PickPlaceCan")  # >= 80% per arm; Door's rates
 
 def test_every_arm_task_pair_is_registered():
     ids = {s.id for s in envs.all_specs() if s.sim == "robosuite"}
-    assert ids == set(ALL_IDS)
+    assert ids == {f"robosuite/{arm}/{task.name}" for arm in ARMS for task in TASKS}
+    assert set(ARM_NAMES) == set(ARMS)
     assert all(has_expert(f"robosuite/{arm}/{t}") for arm in ARMS for t in EXPERT_TASKS)
 
 
@@ -109,6 +104,22 @@ def test_lift_expert_succeeds(env_id):
         assert episode.states.shape == (result.steps, env.unwrapped.embodiment.state_dim)
         assert np.abs(episode.actions).max() <= 1.0
     env.close()
+
+
+def test_experts_find_the_pads_by_role_where_the_gripper_model_misnames_them():
+    from generators.experts.robosuite.arm import ArmGeometry
+
+    env = envs.make("robosuite/xarm7/Lift", render_images=False)
+    env.reset(seed=0)
+    model, gripper = env.unwrapped.rs.sim.model, env.unwrapped.gripper
+    # robosuite 1.5.2's xArm7 gripper lists pad geoms its XML does not have.
+    assert not set(gripper.important_geoms["left_fingerpad"]) & set(model.geom_names)
+    pads = [[model.geom_id2name(g) for g in side] for side in ArmGeometry(env.unwrapped)._pads]
+    prefix = gripper.naming_prefix
+    assert pads == [[f"{prefix}{side}_finger_pad_{i}" for i in (1, 2)] for side in ("left", "right")]
+    _, result = rollout(env, expert_for("robosuite/xarm7/Lift"), 0, record=False)
+    env.close()
+    assert result.success, f"xarm7 Lift seed 0: {result.reason} after {result.steps} steps"
 
 
 # kinova3 seed 0 held the nut 6 cm beyond the peg, tilted 24 degrees, and jammed it on the peg's edge,
@@ -244,7 +255,7 @@ def test_door_expert_grasps_the_lever_near_its_rest():
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    "env_id", [f"robosuite/{arm}/{task}" for task in TARGET_TASKS for arm in ARMS]
+    "env_id", [f"robosuite/{arm}/{task}" for task in TARGET_TASKS for arm in ARM_NAMES]
 )
 def test_expert_succeeds_slow(env_id):
     env = envs.make(env_id, render_images=False)
