@@ -8,13 +8,14 @@ cycle between the packages, and none between files.
 from __future__ import annotations
 
 import ast
+import os
 import sys
 from collections import defaultdict
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("envs", "generators", "evaluation", "hpt", "cluster", "farm")
-SKIPPED_DIRS = {".venv", ".deps", ".git", "out", "build", "__pycache__"}
+SKIPPED_DIRS = {"out", "build", "__pycache__", "site-packages"}  # and every hidden folder (.venv*, .deps, .git)
 SIMULATORS = {
     "dm_control", "gym", "gym_pusht", "gymnasium", "gymnasium_robotics", "mani_skill", "metaworld", "mujoco",
     "pinocchio", "pybullet", "pybullet_data", "pybullet_utils", "pymunk", "robosuite", "sapien",
@@ -29,8 +30,11 @@ KNOWN_VIOLATIONS: set[str] = set()
 
 def source_files(root: Path = ROOT) -> list[Path]:
     """Every .py file of the project, outside virtual environments, dependencies and outputs."""
-    return sorted(p for p in root.rglob("*.py")
-                  if not SKIPPED_DIRS.intersection(p.relative_to(root).parts[:-1]))
+    found = []
+    for folder, subfolders, names in os.walk(root):
+        subfolders[:] = [d for d in subfolders if d not in SKIPPED_DIRS and not d.startswith(".")]
+        found += [Path(folder) / n for n in names if n.endswith(".py")]
+    return sorted(found)
 
 
 def module_name(path: Path, root: Path = ROOT) -> str:
