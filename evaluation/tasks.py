@@ -1,4 +1,4 @@
-"""EpisodeTask: one (policy, env, seed) to run, as the scheduler hands it to a simulator worker."""
+"""EpisodeTask: one (policy, env, seed) to run; EvalJob: the task as the pool hands it to a simulator worker."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
@@ -39,3 +39,14 @@ class EpisodeTask:
     def retried(self, reason: str, charged: bool = True) -> "EpisodeTask":
         return replace(self, retries=self.retries + int(charged), batch_reruns=self.batch_reruns + int(not charged),
                        retry_reasons=self.retry_reasons + (reason,))
+
+
+@dataclass(eq=False)
+class EvalJob:
+    """What the pool runs: one episode, with the policy server it acts through (None when its policy runs
+    in the worker) and that server's generation (-1: none), so a lost server is replaced once."""
+
+    task: EpisodeTask
+    server: Any = None
+    generation: int = -1
+    returned: bool = False  # its result came back (set in the driver: a hang's culprit may have finished)

@@ -1,29 +1,27 @@
-"""SimulatorWorker: a Ray actor that keeps envs alive and runs whole episodes, a batch per call.
+"""SimulatorWorker: evaluation's worker on the farm's one pool (cluster.pool), running whole episodes.
 
-The worker reports what it is doing through `heartbeat()` (its own thread): the phase and the key of
-the episode it is in, so the scheduler can see a step that hangs, replace the actor and re-run that
-episode with the same seed.
+The base class (cluster.worker.PoolWorker) owns the render threads, the env cache and per-job timing;
+this one runs an episode and says what it is doing through `heartbeat()` (its own thread): the phase
+and the key of the episode it is in, so the driver's watchdog (evaluation/watchdog.py) can see a step
+that hangs, have the actor killed and the episode re-run with the same seed.
 """
 from __future__ import annotations
 
-import importlib
-import json
-import os
-import socket
 import time
-from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import ray
 
+from cluster.worker import PoolWorker
 from evaluation.policies import PolicyServerLost, ServedPolicyClient, policy_kind
 from evaluation.records import OK, POLICY_ERROR, SERVER_ERROR, SIM_ERROR
-from evaluation.tasks import EpisodeTask
+from evaluation.tasks import EpisodeTask, EvalJob
 from generators.dataset.video import encode_mp4, tile_cameras
 
 MAX_CACHED_ENVS = 3  # envs per worker; each holds a simulator and maybe a GL context
+CONCURRENCY_GROUPS = {"watch": 1}  # heartbeats are answered while an episode runs
 
 
 class PolicyFailure(Exception):
@@ -32,7 +30,7 @@ class PolicyFailure(Exception):
 
 @dataclass
 class EpisodeOutcome:
-    """What a worker returns for one episode; the scheduler turns it into an EpisodeRecord."""
+    """What a worker returns for one episode; the driver turns it into an EpisodeRecord."""
 
     status: str
     success: bool | None
@@ -43,34 +41,25 @@ class EpisodeOutcome:
     error: str | None = None
     retryable: bool = False  # a simulator or policy-server failure: re-run the episode with the same seed
     video_mp4: bytes | None = None
-    cpu_time_s: float = 0.0  # CPU the worker's process spent on the episode (sizes the scheduler's batches)
 
 
-class SimulatorWorker:
-    """Actor body; create with `simulator_worker_actor(...)`."""
+class SimulatorWorker(PoolWorker):
+    """Pool worker body; the pool creates it with `slot`, the env modules and render threads."""
 
-    def __init__(self, slot: int, env_modules: tuple[str, ...] = (), render_threads: int | None = None):
-        if render_threads is not None:
-            # Mesa's llvmpipe reads this when the first GL context is made: how many threads one
-            # frame may use (0: the worker's own thread). Workers x threads should match the cores.
-            os.environ["LP_NUM_THREADS"] = str(render_threads)
-        for module in env_modules:
-            importlib.import_module(module)
+    def __init__(self, *, slot: int = 0, cache_size: int = MAX_CACHED_ENVS, render_threads: int | None = None,
+                 env_modules: tuple[str, ...] = ()):
+        super().__init__(slot=slot, cache_size=cache_size, render_threads=render_threads, env_modules=env_modules)
         import envs
 
         envs.load_all()
-        self.slot = slot
-        self.name = f"{socket.gethostname()}:{os.getpid()}"
-        self._envs: OrderedDict[str, Any] = OrderedDict()
         self._phase: str | None = None
         self._since = 0.0
-        self._doing = None  # the EpisodeKey of the episode running now
 
-    @ray.method(concurrency_group="episodes")
-    def ready(self) -> str:
-        return self.name
+    def make_env(self, env_id: str, config: dict[str, Any]):
+        import envs
 
-    @ray.method(concurrency_group="episodes")
+        return envs.make(env_id, **config)
+
     def missing_envs(self, env_ids: list[str]) -> dict[str, str]:
         """Env ids this worker cannot make, with why (not registered here, simulator missing)."""
         import envs
@@ -85,7 +74,6 @@ class SimulatorWorker:
                 missing[env_id] = reason
         return missing
 
-    @ray.method(concurrency_group="episodes")
     def prepare(self, task: EpisodeTask) -> str | None:
         """Create the env `task` needs ahead of its episode and warm it up; returns why not (it is retried then).
 
@@ -94,7 +82,7 @@ class SimulatorWorker:
         """
         try:
             self._enter("make")
-            env = self._env(task.env, video_config(task) if task.video else task.env_config)
+            env = self.envs.get(task.env, video_config(task) if task.video else task.env_config)
             if policy_kind(task.policy_kind).runs_in_worker:
                 self._policy(task, env, None)
             self._enter("reset")
@@ -115,38 +103,26 @@ class SimulatorWorker:
         """The current phase ("make", "reset", "step", "policy" or None), how long it has lasted and
         the key of the episode it belongs to (`doing`)."""
         busy = time.monotonic() - self._since if self._phase else 0.0
-        return {"phase": self._phase, "busy_s": busy, "doing": self._doing, "worker": self.name}
+        job = self.current
+        return {"phase": self._phase, "busy_s": busy, "doing": job.task.key if job is not None else None,
+                "worker": self.name}
 
-    @ray.method(concurrency_group="episodes")
-    def run_episodes(self, tasks: list[EpisodeTask], servers: list | None = None) -> list[EpisodeOutcome]:
-        """Run each task in turn (see `run_episode`); their outcomes, in order.
+    def run_job(self, job: EvalJob) -> EpisodeOutcome:
+        """Run `job.task` from env.reset(seed) to termination/truncation and say how it went.
 
-        One call for several short episodes: a Ray call costs the driver and the worker about a
-        millisecond each, a few percent of a short state-only episode.
-        """
-        servers = servers or [None] * len(tasks)
-        return [self.run_episode(task, server) for task, server in zip(tasks, servers)]
-
-    def run_episode(self, task: EpisodeTask, server=None) -> EpisodeOutcome:
-        """Run `task` from env.reset(seed) to termination/truncation and say how it went.
-
-        `server` is the PolicyServer of a served policy (handed with each episode rather than to
+        `job.server` is the PolicyServer of a served policy (handed with each episode rather than to
         the constructor, so a restarted worker needs nothing that may have left the object store).
         """
-        start, cpu = time.perf_counter(), time.process_time()
-        self._doing = task.key
         try:
-            outcome = self._run(task, server, start)
+            return self._run(job.task, job.server, time.perf_counter())
         finally:
-            self._phase, self._doing = None, None
-        outcome.cpu_time_s = time.process_time() - cpu
-        return outcome
+            self._phase = None
 
     def _run(self, task: EpisodeTask, server, start: float) -> EpisodeOutcome:
         config = video_config(task) if task.video else task.env_config
         try:
             self._enter("make")
-            env = self._env(task.env, config)
+            env = self.envs.get(task.env, config)
             actor = self._policy(task, env, server)
         except Exception as exc:  # env creation failing is a simulator failure: retry elsewhere/later
             return self._outcome(SIM_ERROR, None, 0.0, 0, start, f"env creation: {_describe(exc)}", retryable=True)
@@ -155,8 +131,7 @@ class SimulatorWorker:
         try:
             self._enter("reset")
             obs, info = env.reset(seed=task.seed)
-            self._enter("policy")
-            actor.begin(task.seed)
+            self._begin(actor, task.seed)
             success, done = bool(info["success"]), False
             while not done:
                 if task.video:
@@ -176,13 +151,24 @@ class SimulatorWorker:
             return self._outcome(SERVER_ERROR, None, episode_return, length, start,
                                  f"policy server lost at step {length}: {exc}", retryable=True)
         except Exception as exc:  # the simulator raised mid-episode: its state is suspect, drop the env
-            self._drop(task.env, config)
+            self.envs.drop(task.env, config)
             return self._outcome(SIM_ERROR, None, episode_return, length, start,
                                  f"{self._phase}: {_describe(exc)}", retryable=True)
         finally:
             _end_quietly(actor)
         video = encode_mp4(frames, env.metadata.get("render_fps", 20)) if frames else None
         return self._outcome(OK, success, episode_return, length, start, None, video=video)
+
+    def _begin(self, actor, seed: int) -> None:
+        self._enter("policy")
+        try:
+            actor.begin(seed)
+        except PolicyServerLost:
+            raise
+        except Exception as exc:
+            if not isinstance(actor, ServedPolicyClient):
+                raise  # an expert's reset reads the simulator: a simulator failure
+            raise PolicyFailure(f"policy reset raised {_describe(exc)}") from None
 
     def _act(self, actor, obs, env) -> np.ndarray:
         self._enter("policy")
@@ -203,27 +189,6 @@ class SimulatorWorker:
             return kind.episode_policy(env, task.env)
         looks = task.env_config.get("render_images") and task.env_config.get("cameras")
         return ServedPolicyClient(server, self.slot, env, task.env, cameras=looks or ())
-
-    def _env(self, env_id: str, config: dict[str, Any]):
-        import envs
-
-        key = env_id + json.dumps(config, sort_keys=True)
-        if key in self._envs:
-            self._envs.move_to_end(key)
-            return self._envs[key]
-        while len(self._envs) >= MAX_CACHED_ENVS:
-            _, old = self._envs.popitem(last=False)
-            old.close()
-        self._envs[key] = envs.make(env_id, **config)
-        return self._envs[key]
-
-    def _drop(self, env_id: str, config: dict[str, Any]) -> None:
-        env = self._envs.pop(env_id + json.dumps(config, sort_keys=True), None)
-        if env is not None:
-            try:
-                env.close()
-            except Exception:  # a broken simulator may fail to close; it is discarded either way
-                pass
 
     def _enter(self, phase: str) -> None:
         self._phase, self._since = phase, time.monotonic()
@@ -257,12 +222,3 @@ def _end_quietly(actor) -> None:
         actor.end()
     except Exception:  # ending is bookkeeping for batching; a failure here must not mask the outcome
         pass
-
-
-def simulator_worker_actor(slot: int, *, env_modules=(), render_threads=None, **options):
-    """Start one SimulatorWorker; Ray restarts it after a crash (the scheduler re-runs its episode)."""
-    import cluster
-
-    cls = ray.remote(concurrency_groups={"episodes": 1, "watch": 1})(SimulatorWorker)
-    opts = cluster.actor_options(**options)
-    return cls.options(**opts).remote(slot, tuple(env_modules), render_threads)

@@ -1,5 +1,6 @@
 """Policy kinds: the registry, and a Python entry point evaluated beside expert and random in one run."""
 import json
+import re
 import sys
 
 import pytest
@@ -34,7 +35,8 @@ def test_an_entry_point_is_evaluated_beside_expert_and_random_on_paired_seeds(ra
     assert all(r.success for r in by_policy["expert"].values())
     printed = capsys.readouterr().out
     assert f"| {EXAMPLE} | {ENV} |" in printed and "| expert | template/planar2/reach | 100.0 |" in printed
-    assert f"{EXAMPLE} vs random" in printed or f"random vs {EXAMPLE}" in printed  # one report, paired rows
+    pair = rf"\| ({re.escape(EXAMPLE)} \| random|random \| {re.escape(EXAMPLE)}) \| {ENV} \| 4 \|"
+    assert re.search(pair, printed), printed  # one report: the paired comparison on the same 4 seeds
     run = json.loads((out / "run.json").read_text())
     assert run["policies"][EXAMPLE] == {"kind": "entry_point", "entry_point": EXAMPLE}
 
@@ -78,8 +80,6 @@ def test_a_bad_entry_point_is_refused_before_ray_starts(policy_module, tmp_path,
     code = farm(["eval", "--policy", target, "--env", ENV, "--episodes", "1", "--out", str(tmp_path / "out")])
     assert code == 2
     err = capsys.readouterr().err
-    import re
-
     assert re.search(message, err), err
     assert not (tmp_path / "out" / "run.json").exists()
 
