@@ -45,7 +45,7 @@ from benchmarks.timing import emit, run_together, together, wait_for_go  # noqa:
 from generators import pipeline  # noqa: E402
 from generators.experts import expert_for, rollout  # noqa: E402
 from generators.recipe import GenerationSettings, plan_envs  # noqa: E402
-from generators.scheduling import WorkerPool  # noqa: E402
+from generators.worker import generation_pool  # noqa: E402
 
 
 def bare_loop(env_id: str, config: dict, seeds: range, ready=None, env=None) -> dict:
@@ -169,7 +169,7 @@ def compare(env_id: str, episodes: int, config: dict, tmp: Path, repeats: int) -
     for r in range(repeats):
         bare = [keep("bare_loop", bare_loop(env_id, config, range(episodes), env=env))]
         for w in (1, 2):
-            pool = WorkerPool(w)
+            pool = generation_pool(w)
             try:
                 render_threads[w] = ray_get_all(pool, "render_threads")
                 warm(pool, env_id, config, tmp / f"w{w}-{r}")
@@ -229,7 +229,7 @@ def rss_mb() -> float:
 def scale(env_id: str, tmp: Path) -> dict:
     """Seconds per episode and driver memory for 100 and 2,000 episodes on a warm 2-worker pool."""
     config = envs.resolve_config(envs.spec(env_id), {"render_images": False})
-    pool = WorkerPool(2)
+    pool = generation_pool(2)
     out = {}
     try:
         warm(pool, env_id, config, tmp / "scale-warm")

@@ -28,7 +28,7 @@ from generators.dataset import DatasetWriter, FarmDataset  # noqa: E402
 from generators.experts import expert_for, rollout  # noqa: E402
 from generators.render import plan_render, render_dataset  # noqa: E402
 from generators.replay import rerender_steps  # noqa: E402
-from generators.scheduling import WorkerPool  # noqa: E402
+from generators.worker import generation_pool  # noqa: E402
 
 
 def state_only_dataset(env_id: str, episodes: int, out: Path, seed: int = 0) -> Path:
@@ -84,7 +84,7 @@ def farm_render(source: Path, warm: Path, out: Path, workers: int, image_size: i
                 cameras: list[str]) -> dict:
     """`render_dataset` on a fresh pool of `workers`, warmed first on `warm` (each worker makes its
     env and renders once), so that only the measured run's workers are alive, as in `farm render`."""
-    pool = WorkerPool(workers)
+    pool = generation_pool(workers)
     try:
         render_dataset(plan_render(warm, out.with_name(out.name + "-warm"), image_size=image_size,
                                    cameras=cameras), workers, progress=False, pool=pool)

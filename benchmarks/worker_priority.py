@@ -28,7 +28,7 @@ import envs  # noqa: E402
 from benchmarks.generation import _settings, bare_loop, farm_run, warm  # noqa: E402
 from benchmarks.timing import emit  # noqa: E402
 from generators.recipe import plan_envs  # noqa: E402
-from generators.scheduling import WorkerPool  # noqa: E402
+from generators.worker import generation_pool  # noqa: E402
 
 RAY_DEFAULT_NICENESS = 15
 
@@ -53,7 +53,7 @@ def one_round(env_id: str, config: dict, niceness: int, episodes: int, loads: li
     import cluster
 
     cluster.connect(num_cpus=2, _system_config={"worker_niceness": niceness})
-    pool = WorkerPool(2)
+    pool = generation_pool(2)
     out = {}
     try:
         warm(pool, env_id, config, tmp / f"warm-{niceness}-{seed}")

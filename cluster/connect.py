@@ -224,9 +224,9 @@ def ray_session(address: str | None, workers: int) -> Iterator[None]:
             shutdown()
 
 
-def simulator_pool(worker_cls: type, size: int, *, restart: str | None = None, render_threads: int | None = None,
-                   worker_kwargs: dict[str, Any] | None = None, concurrency_groups: dict[str, int] | None = None,
-                   **overrides: Any):
+def simulator_pool(worker_cls: type, size: int, *, restart: str | None = None,
+                   render_threads: int | None = None, worker_kwargs: dict[str, Any] | None = None,
+                   concurrency_groups: dict[str, int] | None = None, **overrides: Any):
     """An ActorPool of `size` simulator workers with the farm's resource defaults: actor_options(**overrides)
     and `render_threads` llvmpipe threads each (default: the cores shared among the workers)."""
     import ray
@@ -236,8 +236,8 @@ def simulator_pool(worker_cls: type, size: int, *, restart: str | None = None, r
     threads = render_threads if render_threads is not None else \
         render_threads_per_worker(size, ray.cluster_resources().get("CPU", 1))
     kwargs = {**(worker_kwargs or {}), "render_threads": threads}
-    return ActorPool(worker_cls, size, kwargs=kwargs, restart=restart or REPLACE, options=actor_options(**overrides),
-                     concurrency_groups=concurrency_groups)
+    return ActorPool(worker_cls, size, kwargs=kwargs, restart=restart or REPLACE,
+                     options=actor_options(**overrides), concurrency_groups=concurrency_groups)
 
 
 def actor_options(**overrides: Any) -> dict[str, Any]:

@@ -274,7 +274,8 @@ class ActorPool:
         up (None: never; the source's on_retry decides)."""
         if in_flight < 1:
             raise ValueError(f"in_flight must be >= 1, got {in_flight}")
-        self._run = _Run(self, source, in_flight, max_retries, BatchSizer(target_s, fixed=batch_size), watchdog)
+        sizer = BatchSizer(target_s, fixed=batch_size)
+        self._run = _Run(self, source, in_flight, max_retries, sizer, watchdog)
         try:
             return self._run.loop()
         finally:
@@ -346,7 +347,8 @@ class _Run:
         while self.calls or self.down or self.source.waiting():
             extra = list(self.source.waiting())
             refs = list(self.calls) + list(self.down) + extra
-            ready, rest = ray.wait(refs, num_returns=1, timeout=self.watchdog.every_s if self.watchdog else None)
+            timeout = self.watchdog.every_s if self.watchdog else None
+            ready, rest = ray.wait(refs, num_returns=1, timeout=timeout)
             if ready and rest:  # whatever else has finished too is handled as one round
                 ready += ray.wait(rest, num_returns=len(rest), timeout=0)[0]
             for ref in ready:

@@ -15,12 +15,12 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from envs.seeds import EVALUATION_SEED_BASE, range_of
-from generators.actors import EpisodeJob, EpisodeOutcome
+from generators.worker import EpisodeJob, EpisodeSource, JobOutcome
 
 TUNING_DIR = "tuning-range"  # under the docs source: measurements on the seeds the experts were tuned on
 TUNING_SEEDS = "0-49"
 
-# The issue's targets: >= 90% on Meta-World and ManiSkill, >= 80% on robosuite's pick tasks and PyBullet.
+# Success targets: >= 90% on Meta-World and ManiSkill, >= 80% on robosuite's pick tasks and PyBullet.
 TARGETS: dict[str, float] = {
     "metaworld/*": 0.9,
     "maniskill/*": 0.9,
@@ -42,7 +42,7 @@ class ExpertTally:
     errors: list[str] = field(default_factory=list)
     base_seed: int = EVALUATION_SEED_BASE
 
-    def add(self, outcome: EpisodeOutcome) -> None:
+    def add(self, outcome: JobOutcome) -> None:
         r = outcome.result
         self.episodes += 1
         self.success += int(r.success)
@@ -80,8 +80,8 @@ def trial_configs(patterns: list[str]) -> dict[str, dict[str, Any]]:
     return configs
 
 
-class ExpertTrials:
-    """JobSource: every env x seeds base_seed..base_seed+N-1, env-major so each worker keeps reusing
+class ExpertTrials(EpisodeSource):
+    """The pool's source: every env x seeds base_seed..base_seed+N-1, env-major so each worker keeps reusing
     one simulator."""
 
     def __init__(self, configs: dict[str, dict[str, Any]], seeds: int, progress=None,
@@ -97,18 +97,15 @@ class ExpertTrials:
         )
         self._progress = progress
 
-    def next_job(self) -> EpisodeJob | None:
+    def next_job(self, slot: int, like: Any = None) -> EpisodeJob | None:
         return next(self._jobs, None)
 
-    def on_outcome(self, outcome: EpisodeOutcome) -> None:
+    def on_outcome(self, outcome: JobOutcome) -> None:
         tally = self.tallies[outcome.job.env_id]
         tally.add(outcome)
         if self._progress is not None:
             self._progress.update(1)
             self._progress.set_postfix_str(f"{outcome.job.env_id} {tally.success}/{tally.episodes}")
-
-    def on_retry(self, job: EpisodeJob, error: str) -> None:
-        pass
 
 
 def measure_experts(
@@ -119,16 +116,17 @@ def measure_experts(
     docstring)."""
     from tqdm import tqdm
 
-    from generators.scheduling import WorkerPool, ray_session, run_episodes
+    import cluster
+    from generators.worker import generation_pool
 
     configs = trial_configs(patterns)
     bar = tqdm(total=len(configs) * seeds, desc="experts", unit="ep", file=sys.stderr, disable=not progress,
                mininterval=0.5 if sys.stderr.isatty() else 10.0)
     trials = ExpertTrials(configs, seeds, progress=bar, base_seed=base_seed)
-    with ray_session(address, workers):
-        pool = WorkerPool(workers, cache_size=1)
+    with cluster.ray_session(address, workers):
+        pool = generation_pool(workers, cache_size=1)
         try:
-            run_episodes(pool, trials)
+            pool.run(trials)
         finally:
             pool.close()
             bar.close()
@@ -139,7 +137,7 @@ def measure_experts(
 
 
 def target_for(env_id: str) -> float | None:
-    """The issue's success target for `env_id`, if it has one."""
+    """The success target for `env_id`, if it has one."""
     import fnmatch
 
     hits = [t for pattern, t in TARGETS.items() if fnmatch.fnmatchcase(env_id, pattern)]

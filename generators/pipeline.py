@@ -4,8 +4,8 @@
     summary = generate(plans, out="out/reach", workers=2)
 
 One `EnvGeneration` per env owns that env's DatasetWriter and decides which attempt (seed) runs
-next; `MixtureSource` hands the scheduler work from the first env that still needs some, so envs
-overlap at their boundaries instead of idling the workers. Results are committed in attempt order,
+next; `MixtureSource` hands the worker pool (cluster.pool) work from the first env that still needs
+some, so envs overlap at their boundaries instead of idling the workers. Results are committed in attempt order,
 so the dataset depends only on the seeds: a resumed, re-run or differently-parallel run gives the
 same arrays. Ctrl-C flushes what was committed; the same command then continues from there.
 """
@@ -18,11 +18,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from generators.actors import EpisodeJob, EpisodeOutcome
 from generators.dataset import RESERVE_BYTES, DatasetError, DatasetWriter, check_free_space, free_bytes
 from generators.dataset.lock import lock_outputs
 from generators.env_args import robomimic_env_args
 from generators.recipe import EnvPlan
+from generators.worker import EpisodeJob, EpisodeSource, JobOutcome
 
 SHARD_BYTES = 256 * 2**20  # aim for shard files of about this size (uncompressed)
 MAX_EPISODES_PER_SHARD = 100
@@ -116,7 +116,7 @@ class EnvGeneration:
         p = self.plan
         return EpisodeJob(p.env_id, p.config, self.writer.seed_of(index), p.action_noise, True, (p.env_id, index))
 
-    def commit(self, outcome: EpisodeOutcome) -> None:
+    def commit(self, outcome: JobOutcome) -> None:
         """Hand one finished attempt to the writer (which commits in attempt order)."""
         index = outcome.job.tag[1]
         self._in_flight.discard(index)
@@ -139,7 +139,7 @@ class EnvGeneration:
         if self._finished is None:  # (a late, speculative attempt of a finished env is not its dataset's)
             self.writer.manifest["worker_reruns"] = self.writer.manifest.get("worker_reruns", 0) + 1
 
-    def _note_error(self, outcome: EpisodeOutcome) -> None:
+    def _note_error(self, outcome: JobOutcome) -> None:
         self.errors.append(f"seed {outcome.job.seed}: {outcome.result.reason}")
         if len(self.errors) >= ERRORS_BEFORE_ABORT and self.writer.kept == 0:
             detail = outcome.expert.get("traceback", "")
@@ -203,8 +203,8 @@ class LogProgress:
                 print(f"{g.plan.env_id}: {g.status_line()}", file=sys.stderr, flush=True)
 
 
-class MixtureSource:
-    """JobSource over several envs: work from the first env (in plan order) that still needs some."""
+class MixtureSource(EpisodeSource):
+    """The pool's source over several envs: work from the first env (in plan order) that still needs some."""
 
     def __init__(self, generations: list[EnvGeneration], on_commit: Callable[[EnvGeneration], None] | None = None,
                  log_progress: LogProgress | None = None):
@@ -212,17 +212,17 @@ class MixtureSource:
         self._on_commit = on_commit
         self._log = log_progress
 
-    def next_job(self) -> EpisodeJob | None:
+    def next_job(self, slot: int, like: Any = None) -> EpisodeJob | None:
         for g in self.generations.values():
             if g.wants_more():
                 return g.next_job()
         return None
 
     def jobs_left(self) -> int:
-        """About how many more jobs `next_job` will hand out (the scheduler sizes batches with it)."""
+        """About how many more jobs `next_job` will hand out (the pool sizes batches with it)."""
         return sum(g.jobs_left() for g in self.generations.values())
 
-    def on_outcome(self, outcome: EpisodeOutcome) -> None:
+    def on_outcome(self, outcome: JobOutcome) -> None:
         g = self.generations[outcome.job.env_id]
         g.commit(outcome)
         if self._log is not None:
@@ -230,13 +230,14 @@ class MixtureSource:
         if self._on_commit is not None:
             self._on_commit(g)
 
-    def on_retry(self, job: EpisodeJob, error: str) -> None:
-        self.generations[job.env_id].note_rerun()
+    def on_retry(self, lost):
+        self.generations[lost.job.env_id].note_rerun()
+        return lost.job
 
 
 @dataclass
 class GenerationSummary:
-    """What `generate` produced: per env the final manifest, plus scheduler facts."""
+    """What `generate` produced: per env the final manifest, plus the worker pool's facts."""
 
     manifests: dict[str, dict[str, Any]]
     worker_deaths: int
@@ -270,9 +271,10 @@ def generate(
 
     `on_commit(generation)` runs after each committed result and `on_pool(pool)` once the workers
     exist (hooks for progress reporting and for tests that interrupt or kill workers mid-run).
-    `pool`: an existing WorkerPool to run on (kept open); by default one of `workers` actors is
-    started on a local Ray (or `address`) and closed at the end. `batch_size`: episodes per worker
-    call (default: sized from each env's measured episode time, see generators.scheduling).
+    `pool`: an existing generation pool to run on (generators.worker.generation_pool; kept open); by
+    default one of `workers` actors is started on a local Ray (or `address`) and closed at the end.
+    `batch_size`: episodes per worker call (default: sized from each env's measured episode time,
+    see cluster.pool).
     """
     import envs
 
@@ -294,12 +296,12 @@ def generate(
         manifests = {g.plan.env_id: g.finish() for g in generations}
     return GenerationSummary(
         manifests=manifests,
-        worker_deaths=stats.worker_deaths if stats else 0,
-        reruns=len(stats.retried) if stats else 0,
+        worker_deaths=stats.deaths if stats else 0,
+        reruns=stats.retried if stats else 0,
         seconds=time.perf_counter() - start,
         episodes_run=stats.completed if stats else 0,
         calls=stats.calls if stats else 0,
-        episode_cpu_s=stats.episode_cpu_s if stats else 0.0,
+        episode_cpu_s=stats.cpu_s if stats else 0.0,
         errors={g.plan.env_id: g.errors for g in generations if g.errors},
     )
 
@@ -308,15 +310,16 @@ def _generate_pending(generations, pending, workers, address, pool, on_pool, on_
                       batch_size):
     """Run the pending envs' episodes on `pool` or a pool of `workers` of its own; on any error
     (Ctrl-C, a full disk) what was committed is flushed first."""
-    from generators.scheduling import WorkerPool, ray_session
+    import cluster
+    from generators.worker import generation_pool
 
     if not pending:
         return None
     try:
         if pool is not None:
             return _run(pool, pending, on_pool, on_commit, in_flight_per_worker, batch_size)
-        with ray_session(address, workers):
-            own_pool = WorkerPool(min(workers, _attempts_left(pending)), cache_size=2)
+        with cluster.ray_session(address, workers):
+            own_pool = generation_pool(min(workers, _attempts_left(pending)), cache_size=2)
             try:
                 stats = _run(own_pool, pending, on_pool, on_commit, in_flight_per_worker, batch_size)
             except BaseException:
@@ -359,8 +362,6 @@ def _flush(generations: list[EnvGeneration]) -> None:
 
 
 def _run(pool, pending, on_pool, on_commit, in_flight_per_worker, batch_size):
-    from generators.scheduling import run_episodes
-
     if on_pool is not None:
         on_pool(pool)
     log = LogProgress() if any(g.show_log for g in pending) else None
@@ -371,7 +372,7 @@ def _run(pool, pending, on_pool, on_commit, in_flight_per_worker, batch_size):
                 on_commit(g)
 
         source = MixtureSource(pending, committed, log)
-        return run_episodes(pool, source, in_flight_per_worker=in_flight_per_worker, batch_size=batch_size)
+        return pool.run(source, in_flight=in_flight_per_worker, batch_size=batch_size)
 
 
 class _CtrlC:

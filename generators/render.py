@@ -14,6 +14,7 @@ manifest lists.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import shutil
 import sys
@@ -26,11 +27,11 @@ from typing import Any, Callable
 import h5py
 import numpy as np
 
-from generators.actors import ERROR_PREFIX, EpisodeOutcome, RenderJob
 from generators.dataset import (
     MANIFEST,
     STATS,
     DatasetError,
+    Episode,
     FarmDataset,
     ShardFile,
     clear_unfinished,
@@ -45,11 +46,46 @@ from generators.dataset import (
 )
 from generators.dataset.lock import lock_outputs
 from generators.env_args import robomimic_env_args
+from generators.experts.base import ExpertResult
 from generators.replay import STATE_ATOL, StateCheck, render_config, rerender_steps
+from generators.worker import ERROR_PREFIX, EpisodeSource, JobOutcome
 
 # Finished episodes held while an earlier one still renders, per worker: bounds the driver's memory.
 BUFFERED_PER_WORKER = 4
 MAX_DEATHS = 3  # re-renders after worker deaths one episode may cause before the run stops, naming it
+
+
+@dataclass(frozen=True)
+class RenderJob:
+    """One recorded episode to re-render on a generation worker: reset with its seed, restore each
+    step's state, observe every camera of the env made with `config`."""
+
+    env_id: str
+    config: dict[str, Any]
+    episode: Episode  # as recorded, without images
+    tag: Any = None  # the driver's own bookkeeping; returned untouched
+
+    @property
+    def seed(self) -> int:
+        return int(self.episode.seed)
+
+    @property
+    def env_key(self) -> str:
+        from cluster.worker import env_key
+
+        return env_key(self.env_id, self.config)
+
+    def run(self, worker) -> tuple[Episode, ExpertResult, dict[str, Any]]:
+        """The episode with its new images; success when its states reproduce its proprioception."""
+        start = time.perf_counter()
+        ep = self.episode
+        env = worker.envs.get(self.env_id, self.config)
+        images, error, first_bad = rerender_episode(env, self.seed, ep.sim_states, ep.states)
+        reason = "" if first_bad is None else (
+            f"from step {first_bad} its simulator states give proprioception {error:.3g} away from the "
+            f"recorded obs/state (> {STATE_ATOL:g})")
+        result = ExpertResult(self.seed, first_bad is None, len(ep.actions), reason, time.perf_counter() - start)
+        return dataclasses.replace(ep, images=images), result, {}
 
 
 @dataclass
@@ -101,13 +137,15 @@ def render_datasets(plans: list[RenderPlan], pool_size: int, *, progress: bool =
                     pool=None, address: str | None = None) -> list[RenderSummary]:
     """Render the plans on one pool of `pool_size` workers, made when the first episode needs it
     (none when every output is already complete: then Ray is not even started) on a local Ray (or
-    the cluster at `address`) and closed at the end, unless `pool`, an existing WorkerPool, is given:
+    the cluster at `address`) and closed at the end, unless `pool`, an existing generation pool
+    (generators.worker.generation_pool), is given:
     it is used and kept open. One pool for all: a worker costs seconds to start (it imports every
     simulator family) and keeps the last envs it used open; and the next dataset's first episodes
     start while the last ones of the one before still render. Every output directory is locked
     first (a second run into one is refused before anything is touched).
     `on_done(plan, summary)` runs as each dataset is finished."""
-    from generators.scheduling import WorkerPool, ray_session, run_episodes
+    import cluster
+    from generators.worker import generation_pool
 
     owned = pool is None
     source = _RenderSource(progress, on_commit, on_done)
@@ -118,14 +156,14 @@ def render_datasets(plans: list[RenderPlan], pool_size: int, *, progress: bool =
                 source.add(plan, _open_output(plan))
             if source.jobs_left():
                 if pool is None:
-                    session.enter_context(ray_session(address, pool_size))
-                    pool = WorkerPool(pool_size)
+                    session.enter_context(cluster.ray_session(address, pool_size))
+                    pool = generation_pool(pool_size)
                 if on_pool is not None:
                     on_pool(pool)
                 source.room = len(pool) * BUFFERED_PER_WORKER
                 # One episode per call (an image episode is seconds of work); a second one queued on each
                 # worker, so that it starts while the driver writes the first one's frames.
-                run_episodes(pool, source, in_flight_per_worker=2, max_retries=MAX_DEATHS, batch_size=1)
+                pool.run(source, in_flight=2, max_retries=MAX_DEATHS, batch_size=1)
         except KeyboardInterrupt:
             if owned and pool is not None:
                 pool.close(graceful=False)  # nobody waits for the episodes in flight
@@ -152,8 +190,8 @@ class _Output:
     summary: RenderSummary | None = None  # once it is finished
 
 
-class _RenderSource:
-    """The scheduler's JobSource for `render_datasets`: every episode still to render, in order (dataset,
+class _RenderSource(EpisodeSource):
+    """The pool's source for `render_datasets`: every episode still to render, in order (dataset,
     shard, demo), read from its source shard when a worker is free; finished episodes are written in
     that order, each output shard mirroring its source shard, at most `room` of them held waiting for
     an earlier one. A dataset is finished (stats, final status) once its last episode is written, one
@@ -189,7 +227,7 @@ class _RenderSource:
     def jobs_left(self) -> int:
         return len(self.order)
 
-    def next_job(self) -> RenderJob | None:
+    def next_job(self, slot: int, like: Any = None) -> RenderJob | None:
         if not self.order or len(self.pending) >= self.room:
             return None
         d, i, k = item = self.order.popleft()
@@ -201,10 +239,7 @@ class _RenderSource:
         episode = read_episode(self._source_shard(d, i)["data"][f"demo_{k}"], images=False)
         return RenderJob(plan.source.env_id, plan.config, episode, tag=item)
 
-    def on_retry(self, job: RenderJob, error: str) -> None:
-        pass  # the scheduler said which worker died; the episode renders again, on a fresh one
-
-    def on_outcome(self, outcome: EpisodeOutcome) -> None:
+    def on_outcome(self, outcome: JobOutcome) -> None:
         item = outcome.job.tag  # (dataset, shard, demo index)
         k, seed = item[2], outcome.job.seed
         if outcome.failed_with_error:

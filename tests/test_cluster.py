@@ -125,9 +125,9 @@ def test_a_local_ray_returns_megabyte_results_inline(ray_local):
 def test_local_ray_workers_run_at_the_drivers_priority(ray_local):
     """Simulator workers of the embedded Ray get the driver's niceness, not Ray's default +15 (at
     which any ordinary process beside them takes their cores; cluster.LOCAL_SYSTEM_CONFIG)."""
-    from generators.scheduling import WorkerPool
+    from generators.worker import generation_pool
 
-    pool = WorkerPool(1)
+    pool = generation_pool(1)
     try:
         (pid,) = pool.pids()
         assert os.getpriority(os.PRIO_PROCESS, pid) == os.getpriority(os.PRIO_PROCESS, 0)

@@ -13,7 +13,6 @@ os.environ["FARM_ENV_MODULES"] = "envs._template.template"  # Ray workers regist
 import envs  # noqa: E402
 import envs._template.template  # noqa: E402,F401
 from generators import pipeline  # noqa: E402
-from generators.actors import EpisodeJob  # noqa: E402
 from generators.dataset import MANIFEST, FarmDataset  # noqa: E402
 from generators.experts import expert_for, rollout  # noqa: E402
 from generators.recipe import GenerationSettings, RecipeError, load_recipe, plan_envs  # noqa: E402
@@ -47,9 +46,9 @@ def ray_get_all(pool, method):
 
 
 def _pool(size, **actor_options):
-    from generators.scheduling import WorkerPool
+    from generators.worker import generation_pool
 
-    pool = WorkerPool(size, **actor_options)
+    pool = generation_pool(size, **actor_options)
     pool.pids()  # wait until the workers are up
     return pool
 
@@ -199,20 +198,6 @@ def test_short_episodes_share_worker_calls(pool2, tmp_path):
     assert summary.calls * 2 <= summary.episodes_run and summary.episode_cpu_s > 0
 
 
-def test_batches_follow_the_measured_episode_time():
-    from generators.scheduling import BatchSizer
-
-    short, long_ = EpisodeJob(ENV, {}, 1), EpisodeJob(ENV, {"image_size": 64}, 1)
-    sizer = BatchSizer(target_s=0.1, max_batch=32)
-    assert sizer.cost(short) == 1.0  # not measured yet: a batch of its own
-    sizer.observe(_outcome(short, cpu_s=0.02))
-    sizer.observe(_outcome(long_, cpu_s=1.5))
-    assert sizer.cost(short) == pytest.approx(0.2) and sizer.cost(long_) > 1.0
-    assert sizer.limit(None, 4) == 32 and sizer.limit(100, 4) == 25 and sizer.limit(3, 4) == 1
-    fixed = BatchSizer(fixed=3)
-    assert fixed.cost(long_) == 0.0 and fixed.limit(1, 4) == 3
-
-
 def test_render_threads_share_the_cores_among_the_workers(monkeypatch):
     from cluster import render_threads_per_worker
 
@@ -244,14 +229,6 @@ def test_an_episode_that_fails_to_write_leaves_no_partial_demo_in_the_shard(tmp_
     with h5py.File(tmp_path / "shard-00000.hdf5") as f:
         assert sorted(f["data"]) == ["demo_0", "demo_1"] and f["data"].attrs["total"] == 2 * good.num_samples
         assert f["data/demo_1/obs/top_image"][()].tobytes() == good.images["top"].tobytes()
-
-
-def _outcome(job, cpu_s):
-    from generators.actors import EpisodeOutcome
-    from generators.experts.base import ExpertResult
-
-    result = ExpertResult(job.seed, True, 10, "success", 5 * cpu_s)
-    return EpisodeOutcome(job, result, None, 0, cpu_time_s=cpu_s)
 
 
 def test_corrupt_shard_is_found_by_verify_and_regenerated(reference, pool2, tmp_path, monkeypatch, capsys):
@@ -364,25 +341,25 @@ def test_metaworld_reach_with_images(pool2, tmp_path):
 
 
 def test_an_env_whose_episodes_all_raise_stops_with_the_error(tmp_path):
-    from generators.actors import SimulatorWorker
+    from generators.worker import GenerationWorker
 
-    worker = SimulatorWorker()  # in-process: the same code a Ray actor runs
+    worker = GenerationWorker()  # in-process: the same code a Ray actor runs
     [plan] = _plans()
     generation = pipeline.EnvGeneration(plan, tmp_path, progress=False)
     broken = {**plan.config, "image_size": 3}  # rejected by envs.make inside the worker
     with pytest.raises(pipeline.GenerationError, match=r"template/planar2/reach: its first 3 episodes raised.*image_size"):
         for _ in range(3):
             job = generation.next_job()
-            outcome = worker.run_episode(type(job)(job.env_id, broken, job.seed, tag=job.tag))
+            outcome = worker.run_job(type(job)(job.env_id, broken, job.seed, tag=job.tag))
             assert outcome.failed_with_error and outcome.episode is None
             generation.commit(outcome)
 
 
 def test_more_workers_than_the_cluster_has_cpus_is_an_error_not_a_hang(ray_local):
-    from generators.scheduling import WorkerPool
+    from generators.worker import generation_pool
 
     with pytest.raises(ValueError, match=r"3 workers need 3 CPUs but the Ray cluster has 2; use --workers 2"):
-        WorkerPool(3)
+        generation_pool(3)
 
 
 def test_a_seed_that_always_crashes_its_worker_becomes_a_failed_attempt(ray_local, tmp_path):
@@ -391,14 +368,14 @@ def test_a_seed_that_always_crashes_its_worker_becomes_a_failed_attempt(ray_loca
     # there (and stopping there again on every resume). Seed 2, queued behind it on the one worker
     # each time, is re-run without being charged for those deaths: it is kept.
     import tests.test_eval_faults  # noqa: F401  registers faulty/planar2/crash and its expert here
-    from generators.scheduling import WorkerPool
+    from generators.worker import generation_pool
 
     faults = tmp_path / "faults"
     faults.mkdir()
     (faults / "always").touch()
     env_vars = {"FARM_ENV_MODULES": "envs._template.template,tests.test_eval_faults"}
     # The workers import the faulty env too; num_cpus=0: this module's pool2 holds both CPUs.
-    pool = WorkerPool(1, num_cpus=0, runtime_env={"env_vars": env_vars})
+    pool = generation_pool(1, num_cpus=0, runtime_env={"env_vars": env_vars})
     plans = plan_envs(["faulty/planar2/crash"], GenerationSettings(
         episodes=3, seed=0, no_images=True, config={"fault_seeds": [1], "fault_dir": str(faults)}))
     try:

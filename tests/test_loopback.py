@@ -74,9 +74,9 @@ def _names(found: dict[str, set[str]]) -> str:
 def test_a_local_ray_and_its_actors_listen_on_loopback_only(ray_local):
     """cluster.connect(num_cpus=2) with a simulator worker: the GCS, the raylet, this driver and the
     worker listen, all of them on loopback; the node IP is loopback too."""
-    from generators.scheduling import WorkerPool
+    from generators.worker import generation_pool
 
-    pool = WorkerPool(1)
+    pool = generation_pool(1)
     try:
         (worker,) = pool.pids()
         found = listeners(os.getpid())

@@ -89,7 +89,8 @@ def test_a_job_that_kills_its_worker_is_charged_its_batch_mates_are_not(pool_of,
     first = [(lost.job.n, lost.charged, lost.running, lost.call_size) for lost in source.lost[:6]]
     assert first == [(0, False, True, 3), (1, False, True, 3), (2, False, True, 3),
                      (3, False, False, 3), (4, False, False, 3), (5, False, False, 3)]
-    assert [(lost.job.n, lost.charged, lost.deaths) for lost in source.lost[6:] if lost.charged] == [(1, True, 1)]
+    charged = [(lost.job.n, lost.deaths) for lost in source.lost[6:] if lost.charged]
+    assert charged == [(1, 1)]
     assert stats.deaths == 3 and stats.given_up == 1
     assert all(lost.worker and lost.node_id for lost in source.lost)
 
@@ -114,7 +115,8 @@ def test_the_watchdog_kills_a_stuck_worker_and_charges_the_job_it_names(pool_of)
     start = time.monotonic()
     pool.run(source, batch_size=3, max_retries=0, watchdog=watchdog)
     assert time.monotonic() - start < 20
-    assert watchdog.killed == 1 and [(g.job.n, g.reason) for g in source.given_up] == [(30, "hung (step timeout)")]
+    assert watchdog.killed == 1
+    assert [(g.job.n, g.reason) for g in source.given_up] == [(30, "hung (step timeout)")]
     assert sorted(d.job.n for d in source.done) == [0, 2]
     assert [lost.charged for lost in source.lost] == [False, False]
 
