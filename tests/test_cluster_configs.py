@@ -75,7 +75,7 @@ def test_aws_config_has_cpu_simulation_and_gpu_training_nodes():
     workers = {name: t for name, t in config["available_node_types"].items() if name != config["head_node_type"]}
     assert any(t["resources"].get("CPU", 0) >= 8 and not t["resources"].get("GPU") for t in workers.values())
     assert any(t["resources"].get("GPU", 0) >= 1 for t in workers.values())
-    assert sum(t["max_workers"] for t in workers.values()) <= config["max_workers"] + 2 * len(workers)
+    assert all(0 < t["max_workers"] <= config["max_workers"] for t in workers.values())
 
 
 def test_cluster_heads_use_the_farms_system_config():
