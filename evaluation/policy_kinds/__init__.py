@@ -7,7 +7,8 @@ other modules' kinds in file-name order.
 import importlib
 import pkgutil
 
-BUILT_IN = ("scripted", "checkpoint", "entry_point")  # 'expert'/'random', a `farm train` directory, pkg.module:factory
+# 'expert'/'random', a `farm train` directory, pkg.module:factory, ws://HOST:PORT
+BUILT_IN = ("scripted", "checkpoint", "entry_point", "remote")
 
 
 def _import_all() -> None:
