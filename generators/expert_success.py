@@ -174,6 +174,7 @@ def render_docs(source_dir: Path, out: Path) -> Path:
         f"(docs/expert-success/{TUNING_DIR}/).",
         "Regenerate this page with `farm experts --render-docs` after updating docs/expert-success/*.json.",
         "s/episode is the wall time of one episode inside a worker, on the machine that measured it.",
+        "What each expert version changed, and what it measured then: [expert-history.md](expert-history.md).",
         "",
     ]
     if not measured:
