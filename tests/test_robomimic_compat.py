@@ -143,3 +143,22 @@ def test_a_robosuite_shard_names_the_env_robomimic_rebuilds(robomimic_path, tmp_
         assert np.allclose(rebuilt.sim.data.xpos, farm.rs.sim.data.xpos, atol=1e-9), t
     rebuilt.close()
     farm.close()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(2400)  # the first run builds .venv-robomimic
+@pytest.mark.parametrize("algo, next_obs", [("bc", False), ("iql", True)])
+def test_robomimic_trains_on_a_farm_shard_with_its_defaults(tmp_path, write_template_dataset, algo, next_obs):
+    """robomimic's own scripts/train.py with its default config of `algo` (iql, as robomimic's base
+    config, loads next_obs; bc's own config does not), train/valid filter keys, a few steps on a
+    12-demo shard with 32 px images; FileUtils reads the shard's env_args."""
+    directory = write_template_dataset(tmp_path / "template__planar2__reach", 12, 32, 12)
+    shard = next(directory.glob("shard-*.hdf5"))
+    script = Path(__file__).resolve().parents[1] / "scripts" / "check-robomimic.sh"
+    run = subprocess.run(["bash", str(script), algo, str(shard), str(tmp_path / algo)], capture_output=True,
+                         text=True, timeout=2300)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    report = json.loads(run.stdout.strip().splitlines()[-1])
+    assert report["finished"] and report["epochs"] == [1, 2] and report["validated"], report
+    assert report["load_next_obs"] is next_obs and report["checkpoints"], report
+    assert report["env_meta"]["farm_env_id"] == "template/planar2/reach"
