@@ -24,8 +24,10 @@ source's `on_given_up` instead. Ray itself never retries a call (max_task_retrie
 results arrive together or not at all, so nothing runs twice to completion.
 
 Restart policies: `REPLACE` kills what is left of a dead actor and starts a fresh one in its slot at
-once (Ray must not restart it too: max_restarts=0); `RAY_RESTARTS` lets Ray restart it and gives the
-slot work again once the restarted actor answers `ready()`.
+once (Ray must not restart it too: max_restarts=0); `RAY_RESTARTS` lets Ray restart it. Either way
+the slot gets work again only once its new actor answers `ready()` (a replacement that cannot be
+placed, its node gone, gets none), the dead actor's jobs go to whichever live slot is free first,
+and a run ends when nothing is in flight and the source has nothing left, even with slots still down.
 """
 from __future__ import annotations
 
@@ -45,6 +47,7 @@ RAY_RESTARTS = "ray"  # Ray restarts a dead actor; the pool waits until it answe
 BATCH_SECONDS = 0.5
 MAX_BATCH = 32
 READY_RETRY_S = 0.2  # a restarting actor that cannot answer yet is asked again after this
+START_FAILURES = 3  # replacements in a row that die before answering ready(): the worker cannot start
 
 
 class WorkerInfo(NamedTuple):
@@ -338,13 +341,14 @@ class _Run:
         self.kills: dict[tuple[int, int], tuple[str, Any]] = {}  # (slot, incarnation) -> (reason, culprit)
         self.numbers = itertools.count()
         self.seen: dict[int, tuple[str, str]] = {}  # slot -> (worker, node) of its actor's last reply
+        self.start_failures: dict[int, int] = {}  # slot -> replacements in a row that died unstarted
 
     def loop(self) -> PoolStats:
         import ray
 
         self.fill()
         next_watch = time.monotonic() + (self.watchdog.every_s if self.watchdog else 0)
-        while self.calls or self.down or self.source.waiting():
+        while self.calls or self.source.waiting() or (self.down and self.work_left()):
             extra = list(self.source.waiting())
             refs = list(self.calls) + list(self.down) + extra
             timeout = self.watchdog.every_s if self.watchdog else None
@@ -364,6 +368,11 @@ class _Run:
                 self.watchdog.check(self.pool)
                 next_watch = time.monotonic() + self.watchdog.every_s
         return self.stats
+
+    def work_left(self) -> bool:
+        """Whether jobs may still come (None from the source's jobs_left counts as yes)."""
+        left = self.source.jobs_left()
+        return bool(self.alone) or left is None or left > 0
 
     # ---- submitting --------------------------------------------------------------------------
     def fill(self) -> None:
@@ -469,21 +478,31 @@ class _Run:
             self.alone.append((job, lost.deaths))
 
     def restart(self, slot: int) -> None:
+        """Replace the slot's actor (or let Ray restart it); the slot is down until it answers."""
         if self.pool.restart == REPLACE:
             self.pool.replace(slot)
-        else:
-            self.down[self.pool.actors[slot].ready.remote()] = slot
+        self.down[self.pool.actors[slot].ready.remote()] = slot
 
     def recovered(self, ref) -> None:
-        """A restarting actor answered ready(), or failed to: then it is asked again, shortly."""
+        """A new actor answered ready() (its slot is up again), or failed to: a restarting one is asked
+        again shortly, a replacement that died before answering is replaced again."""
         import ray
 
         slot = self.down.pop(ref)
         try:
             self.pool.known[slot] = ray.get(ref)
-        except ray.exceptions.RayError:  # still restarting
-            time.sleep(READY_RETRY_S)
-            self.down[self.pool.actors[slot].ready.remote()] = slot
+            self.start_failures.pop(slot, None)
+            return
+        except ray.exceptions.RayError as exc:
+            if self.pool.restart == RAY_RESTARTS:  # still restarting
+                time.sleep(READY_RETRY_S)
+            else:
+                self.start_failures[slot] = self.start_failures.get(slot, 0) + 1
+                if self.start_failures[slot] >= START_FAILURES:
+                    raise RuntimeError(f"worker {slot} died {START_FAILURES} times before it started; last: "
+                                       f"{_first_line(exc)} (see the Ray worker logs)") from None
+                self.pool.replace(slot)
+        self.down[self.pool.actors[slot].ready.remote()] = slot
 
 
 def _first_line(exc: BaseException) -> str:
