@@ -29,7 +29,7 @@ $farm verify "$out/data"
 $farm replay "$out/data/pybullet__kuka__pick-cube" --episodes 0 1 --out "$out/replay"
 
 echo "== 4/6 pre-train HPT-small on the union of the datasets -> $out/ckpt"
-$farm train --data "$out/data" --model small --encoder cnn --steps "${DEMO_TRAIN_STEPS:-400}" \
+$farm train --data "$out/data" --model small --encoder keypoints --steps "${DEMO_TRAIN_STEPS:-400}" \
   --batch-size 32 --out "$out/ckpt"
 
 # farm eval's default seeds (the evaluation range, 1000000 on) are held out from farm generate's (0 on):
