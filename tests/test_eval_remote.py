@@ -80,7 +80,7 @@ def test_a_server_that_dies_mid_run_costs_retries_then_server_errors_never_failu
     assert lost, "no episode ran after the server died"
     assert not [r for r in records if r.status == POLICY_ERROR]
     for r in lost:
-        assert r.success is None and r.retries == 1 and f"policy server {url}" in r.error
+        assert r.success is None and r.retries == 1 and url in r.error  # (its proxy actor, or the server)
         assert all(url in reason for reason in r.retry_reasons)
     assert all(r.status == OK for r in records if r.status != SERVER_ERROR)
 
