@@ -6,6 +6,7 @@ import os
 import random
 import re
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -209,3 +210,14 @@ def test_a_policy_alone_and_an_env_of_only_errors_render(tmp_path):
     grid = page[page.index('id="env-grid"'):]
     assert "n/a<small>" in grid and "background:#e4e4e4" in grid and "0/0 successes" in grid
     assert "Paired comparisons" not in page and "segfault" in page
+
+
+def test_reading_and_reporting_results_imports_no_ray():
+    """`farm report` reads a run's records and writes its report without paying for Ray (seconds of
+    import), which only running an evaluation needs."""
+    code = ("import sys, evaluation, evaluation.report, evaluation.store\n"
+            "evaluation.write_report, evaluation.read_records\n"
+            "print(sorted(m for m in ('ray', 'torch') if m in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["[]"], out.stdout
