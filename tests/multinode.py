@@ -13,7 +13,9 @@ import socket
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 import psutil
 
@@ -103,6 +105,19 @@ class LoopbackCluster:
                 raise RuntimeError(f"a Ray node exited while waiting for {what}:\n{self.logs()}")
             time.sleep(0.5)
         raise TimeoutError(f"timed out waiting for {what}:\n{self.logs()}")
+
+
+@contextmanager
+def two_nodes(tmp_path: Path) -> Iterator[LoopbackCluster]:
+    """A head and one more node of one CPU each, torn down on exit (for a pytest fixture)."""
+    (Path(tmp_path) / "cluster").mkdir()
+    cluster = LoopbackCluster(Path(tmp_path) / "cluster")
+    try:
+        cluster.start_head(num_cpus=1)
+        cluster.add_node(num_cpus=1)
+        yield cluster
+    finally:
+        cluster.shutdown()
 
 
 def _sid(pid: int) -> int | None:

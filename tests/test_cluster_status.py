@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from multinode import LoopbackCluster
+from multinode import LoopbackCluster, two_nodes
 from test_multinode import _fast_env
 
 FARM = [sys.executable, "-m", "farm"]
@@ -35,14 +35,8 @@ def wait_for(check, what: str, timeout_s: float = 600, logs=lambda: ""):
 
 @pytest.fixture
 def cluster(tmp_path):
-    (tmp_path / "cluster").mkdir()
-    c = LoopbackCluster(tmp_path / "cluster")
-    try:
-        c.start_head(num_cpus=1)
-        c.add_node(num_cpus=1)
+    with two_nodes(tmp_path) as c:
         yield c
-    finally:
-        c.shutdown()
 
 
 @pytest.fixture
@@ -75,6 +69,7 @@ def _pool_on_every_node(cluster, last: dict):
     return check
 
 
+@pytest.mark.slow
 def test_status_shows_nodes_actors_and_the_running_generation(cluster, generating):
     last: dict = {}
     logs = lambda: f"{last.get('status')}\n{(generating.parent / 'generate.log').read_text()[-3000:]}\n{cluster.logs()}"

@@ -9,7 +9,7 @@ import h5py
 import numpy as np
 import pytest
 
-from multinode import LoopbackCluster
+import multinode
 from test_loopback import exposed, listeners
 
 from envs import registry
@@ -44,16 +44,10 @@ def _arrays(dataset_dir) -> dict[int, dict[str, np.ndarray]]:
     return found
 
 
-@pytest.fixture
-def two_nodes(tmp_path):
-    (tmp_path / "cluster").mkdir()
-    cluster = LoopbackCluster(tmp_path / "cluster")
-    try:
-        cluster.start_head(num_cpus=1)
-        cluster.add_node(num_cpus=1)
+@pytest.fixture(name="two_nodes")
+def two_nodes_fixture(tmp_path):
+    with multinode.two_nodes(tmp_path) as cluster:
         yield cluster
-    finally:
-        cluster.shutdown()
 
 
 def test_generation_on_two_loopback_nodes_equals_a_local_run(two_nodes, tmp_path):
