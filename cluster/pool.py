@@ -433,6 +433,11 @@ class _Run:
         except (RayActorError, WorkerCrashedError) as exc:
             self.actor_died(call.slot, exc)
             return
+        self.accept(ref, reply)
+
+    def accept(self, ref, reply: "Reply") -> None:
+        """Hand a completed call's results to the source."""
+        call = self.calls[ref]
         del self.calls[ref]
         self.queued[call.slot].remove(ref)
         self.seen[call.slot] = (reply.worker, reply.node_id)
@@ -447,7 +452,21 @@ class _Run:
 
     def actor_died(self, slot: int, exc: BaseException) -> None:
         """Every call of the slot's dead actor is lost at once: its oldest was running, the others
-        were queued behind it. Restart the slot, then hand each lost job to the source."""
+        were queued behind it. Restart the slot, then hand each lost job to the source.
+
+        A call that completed before the death is not lost, even when its reply is seen after the
+        failure of the next one: the actor runs its calls in order, so they are taken first."""
+        import ray
+        from ray.exceptions import RayActorError, WorkerCrashedError
+
+        for ref in list(self.queued[slot]):
+            if not ray.wait([ref], timeout=0)[0]:
+                break
+            try:
+                reply = ray.get(ref)
+            except (RayActorError, WorkerCrashedError):
+                break
+            self.accept(ref, reply)
         lost_calls = [self.calls.pop(ref) for ref in self.queued[slot]]
         self.queued[slot].clear()
         incarnation = self.pool.incarnations[slot]
